@@ -184,3 +184,14 @@ def test_any_colour_and_physical_parameters_can_be_given(world: World) -> None:
     assert len(world.rope.body_ids) == 60 and world.rope.params.friction == 0.5
     r, g, b = (obs.image[..., i].astype(int) for i in range(3))
     assert ((g > r + 60) & (g > b + 60)).sum() > 10  # a green rope in the picture
+
+
+def test_a_long_rope_starts_with_its_tails_on_the_table_not_inside_it(world: World) -> None:
+    # a tail longer than the drop from the hand lies on the table top, running outward
+    spec = TrialSpec("long", knot="overhand", pattern=1, rope_params={"length_m": 1.6}, randomise=False)
+    world.reset(spec, settle=False)
+    pts = world.rope.link_positions()
+    top = world.config.scene.table_top_z_m
+    assert pts[:, 2].min() > top, "a rope link was laid inside the table"
+    on_table = pts[:, 2] < top + 0.01
+    assert on_table[:5].all() and on_table[-5:].all()  # both ends lie on the table

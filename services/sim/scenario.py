@@ -228,9 +228,10 @@ def initial_rope_polyline(
 
     Path: left tail hanging inside the left hand -> wound once round its fingers -> down to the
     table beside the box -> under the box -> up to the right hand -> wound once round its fingers ->
-    right tail. The path is
-    longer than the rope; the rope is the stretch of ``params.length_m`` centred on the box,
-    moved along the path by the seed's hang shift.
+    right tail. A tail longer than the drop from its hand to the table (a rope longer than the
+    default 1.2 m) reaches the table and lies on it, running outward. The path is longer than the
+    rope; the rope is the stretch of ``params.length_m`` centred on the box, moved along the path
+    by the seed's hang shift.
     """
     r = params.radius_m
     g = geometry
@@ -253,15 +254,20 @@ def initial_rope_polyline(
     box_left = np.array([bx, by + hy + 2 * r, floor_z])
     box_right = np.array([bx, by - hy - 2 * r, floor_z])
 
-    def tail(start: np.ndarray, twist_rad: float, length_m: float) -> np.ndarray:
-        # the end hangs from the wrap, swung forward (+x) by the twist
+    def tail(start: np.ndarray, twist_rad: float, length_m: float, outward_y: float) -> list[np.ndarray]:
+        # the end hangs from the wrap, swung forward (+x) by the twist; a tail longer than the
+        # drop to the table lies on it, running on outward (never laid inside the table)
         direction = np.array([math.sin(twist_rad), 0.0, -math.cos(twist_rad)])
-        return start + direction * length_m
+        drop = (start[2] - floor_z) / max(1e-6, -direction[2])
+        if drop >= length_m:
+            return [start + direction * length_m]
+        touch = start + direction * drop
+        return [touch, touch + np.array([0.0, outward_y, 0.0]) * (length_m - drop)]
 
-    tail_len = 0.6  # longer than any rope's tail: the cut below decides the real one
-    left_tail = tail(left_wrap[-1], twist + variation.twist_left_rad, tail_len)
-    right_tail = tail(right_wrap[-1], twist + variation.twist_right_rad, tail_len)
-    path = [left_tail, *left_wrap[::-1], box_left, box_right, *right_wrap, right_tail]
+    tail_len = 0.8  # longer than any rope's tail: the cut below decides the real one
+    left_tail = tail(left_wrap[-1], twist + variation.twist_left_rad, tail_len, 1.0)
+    right_tail = tail(right_wrap[-1], twist + variation.twist_right_rad, tail_len, -1.0)
+    path = [*left_tail[::-1], *left_wrap[::-1], box_left, box_right, *right_wrap, *right_tail]
     dense = np.concatenate(
         [
             np.linspace(a, b, max(2, int(np.linalg.norm(b - a) / 0.004)), endpoint=False)
