@@ -3,6 +3,7 @@ arm-table distances, measured on the pybullet robot itself (not only the gripper
 
     python scripts/reach_probe.py --left 0.45,0.0,0.93,30,0 --right 0.43,0.05,0.79,35,0
     python scripts/reach_probe.py --left 0.50,0.03,0.94,30,-60 --right 0.53,0.07,0.80,0,60
+    python scripts/reach_probe.py --scan-stacked 0.10,0.14,0.20   # room for a grab under the left hand
 
 Each pose is x,y,z (m), pitch, yaw (deg) of a TCP (motions.HandPose). Both hands move there from
 the scenario's start in --steps straight-line steps (as a Segment does), one IK solve per step
@@ -75,14 +76,72 @@ class Probe:
         return arms, table
 
 
+def final_distances(
+    probe: Probe, left: mo.HandPose, right: mo.HandPose, steps: int = 6
+) -> tuple[bool, float, float, float]:
+    """Move both hands from the start to ``left``/``right``; (reached without an IK branch jump,
+    arms distance, table distance, gripper clearance) at the end."""
+    q = initial_posture(SceneGeometry()).copy()
+    smooth = True
+    for k in range(1, steps + 1):
+        f = k / steps
+        qn = mo.solve(
+            mo._lerp_pose(mo.START["left"], left, f),
+            mo._lerp_pose(mo.START["right"], right, f),
+            0.034,
+            0.034,
+            q,
+        )
+        smooth &= float(np.max(np.abs(qn - q))) <= 0.8
+        q = qn
+    err = max(
+        float(np.linalg.norm(rb.fk(s, q[rb.arm_slice(s)], "tcp")[:3, 3] - np.array(hp.pos)))
+        for s, hp in (("left", left), ("right", right))
+    )
+    arms, table = probe.distances(q)
+    return smooth and err < 0.003, arms, table, rb.gripper_clearance_m(q)
+
+
+def scan_stacked(probe: Probe, below_m: list[float]) -> None:
+    """The right gripper grabbing a rope hanging from the left hand's finger base, ``below_m`` under
+    it: the pose pairs with the most room (min of arms, gripper clearance, table - 1 cm)."""
+    import itertools
+
+    rows = []
+    for xl, yl, zl in itertools.product((0.45, 0.50, 0.55), (-0.05, 0.0, 0.05, 0.10), (0.96, 1.00, 1.05)):
+        left = mo.HandPose((xl, yl, zl), math.radians(30.0))
+        hang = np.array([xl, yl + 0.02, zl]) - mo.approach_vector(left.pitch_rad) * 0.02
+        for dz, pitch, yaw in itertools.product(below_m, (0, 15, 30), (0, 30, 60)):
+            grab = hang - np.array([0.0, 0.0, dz])
+            right = mo.HandPose(tuple(float(v) for v in grab), math.radians(pitch), math.radians(yaw))  # type: ignore[arg-type]
+            ok, arms, table, clearance = final_distances(probe, left, right)
+            if ok:
+                rows.append(
+                    (min(arms, clearance, table - 0.01), arms, table, clearance, xl, yl, zl, dz, pitch, yaw)
+                )
+    rows.sort(reverse=True)
+    print("room_m  arms_m  table_m  clearance_m  left_x  left_y  left_z  below_m  right_pitch  right_yaw")
+    for r in rows[:12]:
+        print("  ".join(f"{v:6.3f}" if i < 8 else f"{v:5.0f}" for i, v in enumerate(r)))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument(
+        "--scan-stacked",
+        metavar="BELOW",
+        help="instead: scan pose pairs for the right grabbing a rope hanging BELOW m (comma list) under the left hand",
+    )
     ap.add_argument("--left", type=pose, default=mo.START["left"])
     ap.add_argument("--right", type=pose, default=mo.START["right"])
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--opening", type=float, default=0.034, help="both grippers' opening (m)")
     args = ap.parse_args()
     probe = Probe()
+    if args.scan_stacked:
+        scan_stacked(probe, [float(v) for v in args.scan_stacked.split(",")])
+        probe.world.close()
+        return
     q = initial_posture(SceneGeometry()).copy()
     print("step  left_err  right_err  max_jump_rad  arms_m  table_m  gripper_clearance_m")
     for k in range(args.steps + 1):
