@@ -70,7 +70,14 @@ def test_a_trial_is_recorded_with_the_documented_channels_and_reads_back_exactly
         [path] = wait_for_episodes(env, 1)
         found: list[tuple[str, str]] = []
         assert wait_until(lambda: found.extend(bus.live_services("recorder")) or found, 10)
-        info = next(iter(bus.query_json(bus.keys.service_info(*found[0]))))
+        infos: list[dict] = []
+
+        def written() -> bool:  # the file is closed a moment before the counter moves
+            infos[:] = list(bus.query_json(bus.keys.service_info(*found[0])))
+            return bool(infos) and infos[0]["episodes_written"] >= 1
+
+        wait_until(written, 10)
+        info = infos[0]
     assert info["drops"] == {"foreign": 1, "wrong_topic": 1, "trial_mismatch": 1}
     assert info["episodes_written"] == 1 and info["recording"] == []
     assert re.fullmatch(r"\d{8}T\d{6}\.\d{3}Z_t-1\.mcap", path.name)

@@ -122,6 +122,7 @@ def test_realtime_clock_counts_late_commands_as_missed_deadlines(stack) -> None:
     obs_sub = bus.subscribe_fifo(bus.keys.trial(tid, "obs"), capacity=256)
     result_sub = bus.subscribe_fifo(bus.keys.trial(tid, "result"))
     spec = TrialSpec(tid, knot="overhand", seed=3, clock="realtime", max_steps=10)
+    started = time.monotonic()
     assert _start(bus, sid, spec)["step"] == 0
     cmd_key = bus.keys.trial(tid, "cmd")
     result, arrivals = None, []
@@ -140,5 +141,6 @@ def test_realtime_clock_counts_late_commands_as_missed_deadlines(stack) -> None:
         time.sleep(0.002)
     assert result is not None and result.error == "" and result.steps == 10
     assert result.missed_deadlines >= 2
-    # it ran on the wall clock (one 0.2 s period per step), not as fast as the physics can go
-    assert float(np.median(np.diff(arrivals))) >= 0.19
+    # it ran on the wall clock (step k is due k 0.2 s periods after the start, never earlier), not as
+    # fast as the physics can go; a lower bound, so a loaded machine cannot fail it
+    assert len(arrivals) >= 10 and arrivals[-1] - started >= (len(arrivals) - 1) * 0.2
