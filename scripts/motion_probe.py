@@ -2,6 +2,8 @@
 
     python scripts/motion_probe.py stacked --rope-length 1.6
     python scripts/motion_probe.py stacked --left 0.50,0.0,1.05,30,0 --grab-below 0.20 --right-yaw 60
+    python scripts/motion_probe.py stacked --left 0.52,0.0,1.0,45,-45 --grab-below 0.14 --right-yaw 60 \\
+        --right-pitch 20 --cross-steps 24 --settle-steps 60 --aim --stop-after-close
     python scripts/motion_probe.py pick-lying --rope-length 1.6 --link 72
     python scripts/motion_probe.py lift-across --rope-length 1.6 --link 10
 
@@ -156,10 +158,31 @@ def top_down_yaw(points: np.ndarray, i: int) -> float:
     return (math.atan2(d[1], d[0]) + math.pi / 2) % math.pi - math.pi / 2
 
 
+def closures(pr: Probe) -> str:
+    """The centreline's knot under three closures of its open ends (they disagree while an end lies
+    near the tangle, docs/rope-physics notes): far sphere, random far points, the ends' tangents."""
+    c = pr.world.rope.centreline()
+    ends = [
+        c[0] + (c[0] - c[3]) / np.linalg.norm(c[0] - c[3]) * 2.0,
+        c[-1] + (c[-1] - c[-4]) / np.linalg.norm(c[-1] - c[-4]) * 2.0,
+    ]
+    out = []
+    for name, curve, closure in (
+        ("sphere", c, "sphere"),
+        ("random", c, "random"),
+        ("tangent", np.vstack([ends[0], c, ends[1]]), "sphere"),
+    ):
+        try:
+            out.append(f"{name}={topology.analyse(curve, closure=closure).knot}")
+        except topology.TopologyError:
+            out.append(f"{name}=unreadable")
+    return " ".join(out)
+
+
 def stacked(pr: Probe, a: argparse.Namespace) -> None:
     left = a.left
-    pr.play("cross", left, mo.START["right"], HOOK_M, HOOK_M, 10)
-    pr.play("settle", left, mo.START["right"], HOOK_M, HOOK_M, 4)
+    pr.play("cross", left, mo.START["right"], HOOK_M, HOOK_M, a.cross_steps)
+    pr.play("settle", left, mo.START["right"], HOOK_M, HOOK_M, a.settle_steps)
     pts = pr.links()
     # the tail: the links from the left end up to the one nearest the left TCP (its turn)
     turn = int(np.argmin(np.linalg.norm(pts[: len(pts) // 2] - np.array(left.pos), axis=1)))
@@ -172,14 +195,25 @@ def stacked(pr: Probe, a: argparse.Namespace) -> None:
         f"  left tail: links 0-{turn}, {len(tail)} of them 5 cm or more below the hand; grab link {i} at {np.round(pts[i], 3).tolist()}"
     )
     r = HandPose((0.0, 0.0, 0.0), math.radians(a.right_pitch), math.radians(a.right_yaw))
+    ax = approach(r)
     tip = rb.GRIPPER.finger_length_m - 0.5 * rb.GRIPPER.pad_length_m
-    behind = HandPose(tuple(float(v) for v in pts[i] - approach(r) * (tip + 0.035)), r.pitch_rad, r.yaw_rad)  # type: ignore[arg-type]
-    pr.play("right_behind", left, behind, HOOK_M, OPEN_M, 8)
-    pr.creep()
-    pr.play(
-        "right_centre", left, pr.right.moved(*(approach(pr.right) * mo.CENTRE_ADVANCE_M)), HOOK_M, OPEN_M, 3
-    )
-    pr.play("right_close", left, pr.right, HOOK_M, mo.CLOSED_M, 3)
+    if a.aim:
+        # the privileged variant: straight at the link where it is now, then once more where it went
+        def at(offset_m: float) -> HandPose:
+            return HandPose(tuple(float(v) for v in pr.links()[i] - ax * offset_m), r.pitch_rad, r.yaw_rad)  # type: ignore[arg-type]
+
+        pr.play("right_behind", left, at(0.08), HOOK_M, OPEN_M, 16)
+        pr.play("right_in", left, at(0.01), HOOK_M, OPEN_M, 12)
+        pr.play("right_reaim", left, at(0.01), HOOK_M, OPEN_M, 3)
+    else:
+        behind = HandPose(tuple(float(v) for v in pts[i] - ax * (tip + 0.035)), r.pitch_rad, r.yaw_rad)  # type: ignore[arg-type]
+        pr.play("right_behind", left, behind, HOOK_M, OPEN_M, 8)
+        pr.creep()
+        pr.play("right_centre", left, pr.right.moved(*(ax * mo.CENTRE_ADVANCE_M)), HOOK_M, OPEN_M, 3)
+    pr.play("right_close", left, pr.right, HOOK_M, mo.CLOSED_M, 4)
+    print(f"  after the close: {closures(pr)}")
+    if a.stop_after_close:
+        return
     pr.play("shed_apart", a.left_end, a.shed, HOOK_M, mo.CLOSED_M, 10)
     pr.play("pull", a.left_end, a.shed.moved(dz=0.05), HOOK_M, mo.CLOSED_M, 4)
 
@@ -255,6 +289,24 @@ def main() -> None:
         help="stacked: the right grabs this far below the left hand (m)",
     )
     ap.add_argument("--right-pitch", type=float, default=0.0, help="stacked: the right hand's pitch (deg)")
+    ap.add_argument(
+        "--cross-steps", type=int, default=10, help="stacked: control steps of the left hand's move"
+    )
+    ap.add_argument("--settle-steps", type=int, default=4, help="stacked: control steps held still after it")
+    ap.add_argument(
+        "--aim",
+        action="store_true",
+        help="stacked: aim at the link (privileged) instead of the proximity creep",
+    )
+    ap.add_argument(
+        "--stop-after-close", action="store_true", help="stacked: judge right after the right hand closes"
+    )
+    ap.add_argument(
+        "--hang-shift",
+        type=float,
+        default=0.0,
+        help="nominal state with the rope moved this far toward the left hand (m)",
+    )
     ap.add_argument("--right-yaw", type=float, default=60.0, help="stacked: the right hand's yaw (deg)")
     ap.add_argument(
         "--shed",
@@ -274,6 +326,13 @@ def main() -> None:
         f"probe-{a.plan}", knot="overhand", pattern=1, seed=a.seed, randomise=a.seed != 20000,
         rope_params={"length_m": a.rope_length},
     )  # fmt: skip
+    if a.hang_shift:
+        import dataclasses
+
+        import knotlab.sim.world as world_module
+
+        # the nominal state with a longer left tail (a seed's draw moves it by +-2 cm)
+        world_module.NOMINAL = dataclasses.replace(world_module.NOMINAL, hang_shift_m=a.hang_shift)
     pr = Probe(spec, pictures=bool(a.out))
     PLANS[a.plan](pr, a)
     print(f"smallest commanded gripper clearance {pr.min_clearance_m:.3f} m")

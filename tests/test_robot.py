@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pybullet as p
@@ -208,21 +207,17 @@ def test_jacobian_matches_finite_differences():
 
 def test_ik_reaches_random_poses_in_the_work_area():
     rng = np.random.default_rng(11)
-    times = []
     for k in range(20):
         side = rb.SIDES[k % 2]
         home = np.array(rb.HOME_Q[rb.arm_slice(side)])
         target = rb.fk(side, home + rng.uniform(-0.6, 0.6, 6))
-        start = time.perf_counter()
-        result = rb.solve_ik(side, target, home)
-        times.append(time.perf_counter() - start)
+        result = rb.solve_ik(side, target, home)  # its speed: bench/kinematics.py
         assert result.success
         assert result.position_error_m < 1e-3 and result.orientation_error_rad < math.radians(0.5)
         assert np.all((result.q_rad >= rb.ARM_LOWER_RAD) & (result.q_rad <= rb.ARM_UPPER_RAD))
         reached = rb.fk(side, result.q_rad)  # check the claim independently of the solver
         assert np.linalg.norm(reached[:3, 3] - target[:3, 3]) < 1e-3
         assert rotation_angle(reached, target) < math.radians(0.5)
-    assert np.median(times) < 5e-3
 
 
 def test_ik_reaches_the_work_box_from_home():

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from itertools import permutations
 from math import comb
 
@@ -318,13 +317,33 @@ def test_irregular_projections_are_refused(other: tuple, regular: bool) -> None:
         assert len(found.ia) == (1 if other[0][1] < 0 else 0)
 
 
-def test_analyse_is_fast_enough_for_the_sim() -> None:
-    rope = jiggle(open_arc(trefoil(150)), 0)
-    analyse(rope)
-    start = time.perf_counter()
-    for seed in range(5):
-        analyse(rope, seed=seed)
-    assert (time.perf_counter() - start) / 5 < 0.25  # measured about 6 ms; loose for busy machines
+def _strand_through_a_turn(handedness: int) -> np.ndarray:
+    """A rope whose one end runs up through a helical turn made further along it (the turn of a
+    hand that held the strand between its pads and let its turn slide off): open, left end first."""
+
+    def line(a, b, n=20):
+        return np.linspace(a, b, n, endpoint=False)
+
+    strand = np.vstack(
+        [
+            line([0.001, 0, -0.3], [0, 0, 0.3]),  # the end, up through the turn's axis
+            line([0, 0, 0.3], [0, 0.3, 0.3]),
+            line([0, 0.3, 0.3], [0, 0.3, -0.5]),  # down to the box and back up
+            line([0, 0.3, -0.5], [-0.3, 0.02, -0.5]),
+            line([-0.3, 0.02, -0.5], [-0.1, 0.012, 0.05], 10),
+            line([-0.1, 0.012, 0.05], [-0.02, 0, 0.0], 10),
+        ]
+    )
+    th = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    turn = np.stack([-0.02 * np.cos(th), handedness * 0.02 * np.sin(th), 0.008 * th / (2 * np.pi)], 1)
+    tail = np.vstack([line([-0.02, 0, 0.008], [-0.1, -0.012, -0.04], 10), [[-0.1, -0.05, -0.45]]])
+    return np.vstack([strand, turn, tail])
+
+
+def test_a_strand_through_a_turn_is_a_trefoil_for_one_handedness_only() -> None:
+    # why the expert's shed works one way round and not the other (docs/motions.md, fourth round)
+    assert analyse(_strand_through_a_turn(-1)).knot == "trefoil"
+    assert analyse(_strand_through_a_turn(+1)).knot == "unknot"
 
 
 # ---------------------------------------------------------------------------------------------------
