@@ -341,7 +341,7 @@ def _strand_through_a_turn(handedness: int) -> np.ndarray:
 
 
 def test_a_strand_through_a_turn_is_a_trefoil_for_one_handedness_only() -> None:
-    # why the expert's shed works one way round and not the other (docs/motions.md, fourth round)
+    # a turn knots a strand threaded through it for one handedness only (docs/motions.md, fourth round)
     assert analyse(_strand_through_a_turn(-1)).knot == "trefoil"
     assert analyse(_strand_through_a_turn(+1)).knot == "unknot"
 
