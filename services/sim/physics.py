@@ -31,6 +31,10 @@ class PhysicsSettings:
     gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
     # Same build + same steps -> bit-identical states: keep the broadphase pair order fixed.
     deterministic_overlapping_pairs: bool = True
+    # Bullet's friction cone (True) or its pyramid approximation (False): the pyramid made the
+    # full scene 10-13% faster in four alternating bench/sim.py runs, but then a slipped overhand's
+    # bight no longer came out when its free end was pulled (tests/test_rope.py), so: the cone.
+    cone_friction: bool = True
 
     def __post_init__(self) -> None:
         if not self.time_step_s > 0.0:
@@ -57,6 +61,7 @@ def apply(client_id: int, settings: PhysicsSettings) -> None:
         numSubSteps=settings.substeps,
         numSolverIterations=settings.solver_iterations,
         deterministicOverlappingPairs=int(settings.deterministic_overlapping_pairs),
+        enableConeFriction=int(settings.cone_friction),
         physicsClientId=client_id,
     )
     p.setGravity(*settings.gravity_m_s2, physicsClientId=client_id)
