@@ -127,6 +127,8 @@ _ROPE_FIELDS = {
     "links",
     "mass_per_link_kg",
     "friction",
+    "rolling_friction",
+    "spinning_friction",
     "linear_damping",
     "angular_damping",
     "bend_stiffness_nm_per_rad",
