@@ -182,7 +182,8 @@ def test_any_colour_and_physical_parameters_can_be_given(world: World) -> None:
     )
     obs = world.reset(spec)
     assert len(world.rope.body_ids) == 60 and world.rope.params.friction == 0.5
-    assert p.getDynamicsInfo(world.rope.body_ids[0], -1, physicsClientId=world.client)[7] == pytest.approx(0.001)
+    spinning = p.getDynamicsInfo(world.rope.body_ids[0], -1, physicsClientId=world.client)[7]
+    assert spinning == pytest.approx(0.001)
     r, g, b = (obs.image[..., i].astype(int) for i in range(3))
     assert ((g > r + 60) & (g > b + 60)).sum() > 10  # a green rope in the picture
 
