@@ -58,9 +58,9 @@ def test_rope_stays_whole_and_on_the_fingers_while_the_robot_holds_still(world: 
     for _ in range(int(5.0 / world.dt_s)):
         world.hold_step()
         worst = max(worst, world.rope.max_joint_gap_m())
-    # the rope's own 20 s hold stays under 10% of a segment (tests/test_rope.py); hung round the
-    # fingers and tied to the box under its 7.8 N weight its joints open up to ~13% (docs/world.md)
-    assert worst < 0.15 * world.rope.spacing_m
+    # hung round the fingers and tied to the box under its 7.8 N weight, its joints open up to 10.0%
+    # of a segment on this seed (docs/world.md; the rope's own 20 s hold: tests/test_rope.py)
+    assert worst < 0.11 * world.rope.spacing_m
     left_a, left_b = world._rope_contacts("left")
     right_a, right_b = world._rope_contacts("right")
     assert (left_a | left_b) and (right_a | right_b), "the rope slid off a hand while nothing moved"

@@ -35,12 +35,19 @@ class PhysicsSettings:
     # full scene 10-13% faster in four alternating bench/sim.py runs, but then a slipped overhand's
     # bight no longer came out when its free end was pulled (tests/test_rope.py), so: the cone.
     cone_friction: bool = True
+    # Error reduction of the non-contact constraints (the rope's joints, a grasp, the box tie) per
+    # step: Bullet's 0.2 let the joints of the rope hung round the fingers open to 10.6-15.4% of
+    # a segment in a 5 s hold (seeds 2, 0, 5); 0.3: 10.0, 9.9, 9.1%. 0.5 (7.8-9.0%) changed the rope
+    # elsewhere: it slid off a hand holding still, a bow's bight stuck (tests). docs/rope.md.
+    constraint_erp: float = 0.3
 
     def __post_init__(self) -> None:
         if not self.time_step_s > 0.0:
             raise ValueError(f"time_step_s must be > 0, got {self.time_step_s}")
         if self.substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+        if not 0.0 < self.constraint_erp <= 1.0:
+            raise ValueError(f"constraint_erp must be in (0, 1], got {self.constraint_erp}")
         if self.solver_iterations < 1:
             raise ValueError(f"solver_iterations must be >= 1, got {self.solver_iterations}")
 
@@ -62,6 +69,7 @@ def apply(client_id: int, settings: PhysicsSettings) -> None:
         numSolverIterations=settings.solver_iterations,
         deterministicOverlappingPairs=int(settings.deterministic_overlapping_pairs),
         enableConeFriction=int(settings.cone_friction),
+        erp=settings.constraint_erp,
         physicsClientId=client_id,
     )
     p.setGravity(*settings.gravity_m_s2, physicsClientId=client_id)
