@@ -201,7 +201,8 @@ def dressed_slipped_overhand(cid: int, seed: int) -> tuple[Rope, int]:
     strict=True,
     reason=(
         "grip is partial: with bending released at strand contacts (80 links, dressed at 10 N, standing "
-        "end held, free end pulled at 1-2-3-4-5-6-8 N) the bight held to 8, 1, 8, 4 N on seeds 0-3; "
+        "end held, free end pulled at 1-2-3-4-5-6-8 N) the bight held to 0, 8, 4, 3 N on seeds 0-3 "
+        "(constraint ERP 0.3; 8, 1, 8, 4 N at 0.2); "
         "plain elastic bending 1, 1, 2, 0 N; static-friction constraints 4, 4, 8, 8 N but then the "
         "bight never came out (0/4); the notes' first model < 0.5 N. See docs/rope.md, 'Grip'"
     ),
