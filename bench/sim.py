@@ -1,6 +1,6 @@
 """The world's speed: real-time factor in lockstep, camera render time, judge time.
 
-    .venv/bin/python bench/sim.py [--steps 100] [--seed 0]
+    .venv/bin/python bench/sim.py [--steps 100] [--seed 0] [--physics cone_friction=false ...]
 
 Full scene (robot with self-collision, rope tied to the box and wound round both hands, camera at
 5 Hz), both arms moving (shoulders swinging out and back, which tensions the rope between the box
@@ -20,7 +20,8 @@ import numpy as np
 from knotlab import robot as rb
 from knotlab.machine import describe_machine
 from knotlab.messages import Command, TrialSpec
-from knotlab.sim.world import World
+from knotlab.sim.physics import PhysicsSettings
+from knotlab.sim.world import World, WorldConfig
 
 HERE = Path(__file__).resolve().parent
 
@@ -32,9 +33,20 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100, help="control steps at 5 Hz")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=HERE / "results" / "sim.json")
+    parser.add_argument(
+        "--physics",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="compare settings: e.g. cone_friction=false constraint_erp=0.2 (PhysicsSettings fields)",
+    )
     args = parser.parse_args()
+    try:
+        physics = PhysicsSettings().overridden(args.physics)
+    except ValueError as exc:
+        parser.error(str(exc))
 
-    world = World()
+    world = World(WorldConfig(physics=physics))
     t0 = time.perf_counter()
     obs = world.reset(TrialSpec("bench", knot="overhand", pattern=1, seed=args.seed))
     reset_s = time.perf_counter() - t0

@@ -38,7 +38,8 @@ from knotlab import topology
 from knotlab.messages import Command, TrialSpec
 from knotlab.policy import motions as mo
 from knotlab.policy.motions import HandPose, Segment
-from knotlab.sim.world import World
+from knotlab.sim.physics import PhysicsSettings
+from knotlab.sim.world import World, WorldConfig
 
 OPEN_M, HOOK_M, RELEASE_M = mo.OPEN_M, mo.HOOK_M, mo.RELEASE_M
 TOP_DOWN_RAD = math.radians(-85.0)  # -90 is a wrist singularity: the seeded IK flips there
@@ -53,17 +54,11 @@ def pose(text: str) -> HandPose:
     return HandPose((v[0], v[1], v[2]), math.radians(v[3]), math.radians(v[4]), math.radians(v[5]))
 
 
-def approach(h: HandPose) -> np.ndarray:
-    """The approach axis (world) of a hand pose."""
-    cp = math.cos(h.pitch_rad)
-    return np.array([cp * math.cos(h.yaw_rad), cp * math.sin(h.yaw_rad), math.sin(h.pitch_rad)])
-
-
 class Probe:
     """A World and a SegmentPlayer, with a printed line (and two pictures) per segment."""
 
-    def __init__(self, spec: TrialSpec, pictures: bool) -> None:
-        self.world = World()
+    def __init__(self, spec: TrialSpec, pictures: bool, config: WorldConfig | None = None) -> None:
+        self.world = World(config)
         self.obs = self.world.reset(spec)
         self.player = mo.SegmentPlayer(self.obs.joints, mo.START["left"], mo.START["right"], (HOOK_M, HOOK_M))
         self.pictures = pictures
@@ -103,7 +98,7 @@ class Probe:
 
     def creep(self, step_m: float = mo.PROXIMITY_STEP_M, max_m: float = mo.PROXIMITY_MAX_M) -> float:
         """Action 2's closed loop: the right hand creeps along its approach until the sensor sees rope."""
-        a, moved = approach(self.right), 0.0
+        a, moved = self.right.approach(), 0.0
         while self.obs.proximity <= 0.0 and moved < max_m:
             self.play(
                 "creep", self.left, self.right.moved(*(a * step_m)), *self.player.opening, 1, quiet=True
@@ -159,23 +154,14 @@ def top_down_yaw(points: np.ndarray, i: int) -> float:
 
 
 def closures(pr: Probe) -> str:
-    """The centreline's knot under three closures of its open ends (they disagree while an end lies
-    near the tangle, docs/rope-physics notes): far sphere, random far points, the ends' tangents."""
-    c = pr.world.rope.centreline()
-    ends = [
-        c[0] + (c[0] - c[3]) / np.linalg.norm(c[0] - c[3]) * 2.0,
-        c[-1] + (c[-1] - c[-4]) / np.linalg.norm(c[-1] - c[-4]) * 2.0,
-    ]
+    """The centreline's knot under the three closures of its open ends (they disagree while an end
+    lies near the tangle; and even agreeing, cut the curve to see what a reading rests on)."""
     out = []
-    for name, curve, closure in (
-        ("sphere", c, "sphere"),
-        ("random", c, "random"),
-        ("tangent", np.vstack([ends[0], c, ends[1]]), "sphere"),
-    ):
+    for closure in topology.CLOSURES:
         try:
-            out.append(f"{name}={topology.analyse(curve, closure=closure).knot}")
+            out.append(f"{closure}={topology.analyse(pr.world.rope.centreline(), closure=closure).knot}")
         except topology.TopologyError:
-            out.append(f"{name}=unreadable")
+            out.append(f"{closure}=unreadable")
     return " ".join(out)
 
 
@@ -195,7 +181,7 @@ def stacked(pr: Probe, a: argparse.Namespace) -> None:
         f"  left tail: links 0-{turn}, {len(tail)} of them 5 cm or more below the hand; grab link {i} at {np.round(pts[i], 3).tolist()}"
     )
     r = HandPose((0.0, 0.0, 0.0), math.radians(a.right_pitch), math.radians(a.right_yaw))
-    ax = approach(r)
+    ax = r.approach()
     tip = rb.GRIPPER.finger_length_m - 0.5 * rb.GRIPPER.pad_length_m
     if a.aim:
         # the privileged variant: straight at the link where it is now, then once more where it went
@@ -236,7 +222,7 @@ def pick_lying(pr: Probe, a: argparse.Namespace) -> None:
     pr.play(
         "right_centre",
         lift,
-        pr.right.moved(*(approach(pr.right) * mo.CENTRE_ADVANCE_M)),
+        pr.right.moved(*(pr.right.approach() * mo.CENTRE_ADVANCE_M)),
         mo.CLOSED_M,
         OPEN_M,
         3,
@@ -261,7 +247,7 @@ def lift_across(pr: Probe, a: argparse.Namespace) -> None:
     pr.play("right_lift", left0, pr.right.moved(dz=0.13), HOOK_M, mo.CLOSED_M, 3)
     pr.play("present", left0, HandPose((0.56, 0.10, 0.96), TOP_DOWN_RAD, 0.0), HOOK_M, mo.CLOSED_M, 8)
     pr.play("left_open", left0, pr.right, OPEN_M, mo.CLOSED_M, 3)
-    pr.play("left_push", left0.moved(*(approach(left0) * 0.015)), pr.right, OPEN_M, mo.CLOSED_M, 3)
+    pr.play("left_push", left0.moved(*(left0.approach() * 0.015)), pr.right, OPEN_M, mo.CLOSED_M, 3)
     pr.play("left_close", pr.left, pr.right, mo.CLOSED_M, mo.CLOSED_M, 3)
     pr.play("right_release", pr.left, pr.right.moved(dz=0.03), mo.CLOSED_M, RELEASE_M, 2)
     shed = HandPose((0.36, 0.25, 1.00), math.radians(-50.0))
@@ -321,6 +307,13 @@ def main() -> None:
         "--link", type=int, default=72, help="pick-lying / lift-across: the rope link picked up top-down"
     )
     ap.add_argument("--out", help="write the segment pictures to this PNG")
+    ap.add_argument(
+        "--physics",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="PhysicsSettings overrides, e.g. constraint_erp=0.2",
+    )
     a = ap.parse_args()
     spec = TrialSpec(
         f"probe-{a.plan}", knot="overhand", pattern=1, seed=a.seed, randomise=a.seed != 20000,
@@ -333,7 +326,11 @@ def main() -> None:
 
         # the nominal state with a longer left tail (a seed's draw moves it by +-2 cm)
         world_module.NOMINAL = dataclasses.replace(world_module.NOMINAL, hang_shift_m=a.hang_shift)
-    pr = Probe(spec, pictures=bool(a.out))
+    try:
+        physics = PhysicsSettings().overridden(a.physics)
+    except ValueError as exc:
+        ap.error(str(exc))
+    pr = Probe(spec, pictures=bool(a.out), config=WorldConfig(physics=physics))
     PLANS[a.plan](pr, a)
     print(f"smallest commanded gripper clearance {pr.min_clearance_m:.3f} m")
     res = pr.world.judge()

@@ -76,30 +76,35 @@ class Probe:
         return arms, table
 
 
+def walk(left: mo.HandPose, right: mo.HandPose, steps: int, opening_m: float = 0.034):
+    """Both hands from the scenario's start to ``left``/``right`` in straight lines, one IK solve a
+    step seeded from the last (as a Segment does): yields (step, posture, largest joint jump rad,
+    TCP errors m of the left and right hand) for steps 0..``steps``."""
+    q = initial_posture(SceneGeometry()).copy()
+    for k in range(steps + 1):
+        f = k / steps
+        lp = mo._lerp_pose(mo.START["left"], left, f)
+        rp = mo._lerp_pose(mo.START["right"], right, f)
+        qn = mo.solve(lp, rp, opening_m, opening_m, q)
+        jump = float(np.max(np.abs(qn - q)))
+        q = qn
+        err = [
+            float(np.linalg.norm(rb.fk(s, q[rb.arm_slice(s)], "tcp")[:3, 3] - np.array(hp.pos)))
+            for s, hp in (("left", lp), ("right", rp))
+        ]
+        yield k, q, jump, err
+
+
 def final_distances(
     probe: Probe, left: mo.HandPose, right: mo.HandPose, steps: int = 6
 ) -> tuple[bool, float, float, float]:
     """Move both hands from the start to ``left``/``right``; (reached without an IK branch jump,
     arms distance, table distance, gripper clearance) at the end."""
-    q = initial_posture(SceneGeometry()).copy()
-    smooth = True
-    for k in range(1, steps + 1):
-        f = k / steps
-        qn = mo.solve(
-            mo._lerp_pose(mo.START["left"], left, f),
-            mo._lerp_pose(mo.START["right"], right, f),
-            0.034,
-            0.034,
-            q,
-        )
-        smooth &= float(np.max(np.abs(qn - q))) <= 0.8
-        q = qn
-    err = max(
-        float(np.linalg.norm(rb.fk(s, q[rb.arm_slice(s)], "tcp")[:3, 3] - np.array(hp.pos)))
-        for s, hp in (("left", left), ("right", right))
-    )
+    path = list(walk(left, right, steps))
+    _, q, _, err = path[-1]
+    smooth = all(jump <= 0.8 for _, _, jump, _ in path) and max(err) < 0.003
     arms, table = probe.distances(q)
-    return smooth and err < 0.003, arms, table, rb.gripper_clearance_m(q)
+    return smooth, arms, table, rb.gripper_clearance_m(q)
 
 
 def scan_stacked(probe: Probe, below_m: list[float]) -> None:
@@ -144,17 +149,7 @@ def main() -> None:
         return
     q = initial_posture(SceneGeometry()).copy()
     print("step  left_err  right_err  max_jump_rad  arms_m  table_m  gripper_clearance_m")
-    for k in range(args.steps + 1):
-        f = k / args.steps
-        lp = mo._lerp_pose(mo.START["left"], args.left, f)
-        rp = mo._lerp_pose(mo.START["right"], args.right, f)
-        qn = mo.solve(lp, rp, args.opening, args.opening, q)
-        jump = float(np.max(np.abs(qn - q)))
-        q = qn
-        err = [
-            float(np.linalg.norm(rb.fk(s, q[rb.arm_slice(s)], "tcp")[:3, 3] - np.array(hp.pos)))
-            for s, hp in (("left", lp), ("right", rp))
-        ]
+    for k, q, jump, err in walk(args.left, args.right, args.steps, args.opening):
         arms, table = probe.distances(q)
         print(
             f"{k:4d}  {err[0]:8.4f}  {err[1]:9.4f}  {jump:12.2f}  {arms:6.3f}  {table:7.3f}  "

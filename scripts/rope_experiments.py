@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Measurements behind the rope model (docs/rope.md): speed, tug, grip, loop, hold.
+"""Measurements behind the rope model (docs/rope.md): speed, tug, grip, loop, hold, scene-hold.
 
 Each subcommand builds ropes from `knotlab.sim.rope.prebuilt_curve`, runs a few seeds (a seed turns
 the curve by a random rotation, so gravity meets the knot from another side) and prints one table.
@@ -10,6 +10,7 @@ Runs take seconds to minutes; they are not part of the test suite.
     python scripts/rope_experiments.py grip --variant model plain stick --links 60 80
     python scripts/rope_experiments.py loop --stiffness 0 0.032
     python scripts/rope_experiments.py hold --seconds 20
+    python scripts/rope_experiments.py scene-hold --seconds 5 --constraint-erp 0.2
 """
 
 from __future__ import annotations
@@ -149,6 +150,7 @@ def settings_from(args: argparse.Namespace, gravity: bool = True) -> PhysicsSett
         substeps=args.substeps,
         solver_iterations=args.iterations,
         gravity_m_s2=(0.0, 0.0, -9.81) if gravity else (0.0, 0.0, 0.0),
+        constraint_erp=args.constraint_erp,
     )
 
 
@@ -358,11 +360,29 @@ def cmd_hold(args: argparse.Namespace) -> None:
         p.disconnect(cid)
 
 
+def cmd_scene_hold(args: argparse.Namespace) -> None:
+    from knotlab.messages import TrialSpec
+    from knotlab.sim.world import World, WorldConfig
+
+    print(f"the scenario's rope hung round both hands and tied to the box, robot still for {args.seconds} s")
+    print("| seed | max joint gap mm | gap / segment |")
+    print("| --- | --- | --- |")
+    world = World(WorldConfig(physics=settings_from(args)))
+    for seed in args.seed_list:
+        world.reset(TrialSpec(f"hold-{seed}", knot="overhand", pattern=1, seed=seed))
+        worst = 0.0
+        for _ in range(int(round(args.seconds / world.dt_s))):
+            world.hold_step()
+            worst = max(worst, world.rope.max_joint_gap_m())
+        print(f"| {seed} | {worst * 1e3:.2f} | {worst / world.rope.spacing_m:.3f} |", flush=True)
+    world.close()
+
+
 def main(argv: list[str] | None = None) -> None:
     default = RopeParams()
     ps = PhysicsSettings()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("experiment", choices=("speed", "tug", "grip", "loop", "hold"))
+    ap.add_argument("experiment", choices=("speed", "tug", "grip", "loop", "hold", "scene-hold"))
     ap.add_argument("--links", type=int, nargs="+", default=[default.links])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--mass", type=float, default=default.mass_per_link_kg, help="kg per link")
@@ -389,6 +409,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--dt", type=float, default=ps.time_step_s)
     ap.add_argument("--substeps", type=int, default=ps.substeps)
     ap.add_argument("--iterations", type=int, default=ps.solver_iterations)
+    ap.add_argument("--constraint-erp", type=float, default=ps.constraint_erp)
     ap.add_argument(
         "--iteration-list",
         type=int,
@@ -404,16 +425,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--levels", type=float, nargs="+", default=[2.0, 5.0, 8.0], help="grip: tug forces, N")
     ap.add_argument("--level-s", type=float, default=0.3, help="grip: s of pulling and of holding per level")
     ap.add_argument("--release-force", type=float, default=5.0, help="grip: pull on the free end, N")
-    ap.add_argument("--seconds", type=float, default=20.0, help="hold: s")
+    ap.add_argument("--seconds", type=float, default=20.0, help="hold, scene-hold: s")
+    ap.add_argument("--seed-list", type=int, nargs="+", default=[2, 0, 5], help="scene-hold: scenario seeds")
     args = ap.parse_args(argv)
     print(
         f"rope: {RopeParams.__name__} defaults except links={args.links} mass={args.mass} kg "
         f"friction={args.friction}; physics: dt={args.dt:.5f} s substeps={args.substeps} "
-        f"iterations={args.iterations}; seeds={args.seeds}"
+        f"iterations={args.iterations} constraint ERP={args.constraint_erp}; seeds={args.seeds}"
     )
-    {"speed": cmd_speed, "tug": cmd_tug, "grip": cmd_grip, "loop": cmd_loop, "hold": cmd_hold}[
-        args.experiment
-    ](args)
+    {
+        "speed": cmd_speed,
+        "tug": cmd_tug,
+        "grip": cmd_grip,
+        "loop": cmd_loop,
+        "hold": cmd_hold,
+        "scene-hold": cmd_scene_hold,
+    }[args.experiment](args)
 
 
 if __name__ == "__main__":

@@ -100,14 +100,23 @@ def test_expert_keeps_the_hands_apart(overhand_run):
     assert observed > 0.0
 
 
-def test_action_3_cut_short_ties_no_knot(world):
+def _needs_a_knotting_motion(overhand_run) -> None:
+    """A negative control shows something only once the motion it cuts or reverses ties the knot;
+    until then it would pass whatever happened, so it is reported as an expected failure instead."""
+    if not overhand_run[1].success:
+        pytest.xfail("the expert motion does not knot on seed 20000 yet, so this control shows nothing")
+
+
+def test_action_3_cut_short_ties_no_knot(world, overhand_run):
+    _needs_a_knotting_motion(overhand_run)
     rec = Recorder(ExpertPolicy(), stop_in_phase="action3", stop_after=1)
     result = run_trial(world, rec, TrialSpec("exp-cut", knot="overhand", pattern=1, seed=20000))
     assert rec.commands[-1].done
     assert not result.success and result.knot_found != "overhand"
 
 
-def test_rope_through_the_loop_from_the_other_side_ties_no_knot(world):
+def test_rope_through_the_loop_from_the_other_side_ties_no_knot(world, overhand_run):
+    _needs_a_knotting_motion(overhand_run)
     result = run_trial(
         world, ExpertPolicy(other_side=True), TrialSpec("exp-other", knot="overhand", pattern=1, seed=20000)
     )

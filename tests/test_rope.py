@@ -256,3 +256,17 @@ def test_rope_params_are_free(client: int) -> None:
         p.getVisualShapeData(b, physicsClientId=client)[0][7] for b in (rope.body_ids[0], rope.body_ids[-1])
     ]
     assert np.allclose(colours[0], (0.1, 0.9, 0.1, 1.0)) and np.allclose(colours[1], (0.9, 0.9, 0.1, 1.0))
+
+
+def test_physics_settings_take_named_overrides_and_refuse_bad_ones() -> None:
+    s = PhysicsSettings().overridden(["cone_friction=false", "constraint_erp=0.2", "substeps=2"])
+    assert (s.cone_friction, s.constraint_erp, s.substeps) == (False, 0.2, 2)
+    for bad, named in (
+        ("bogus=1", "bogus"),
+        ("cone_friction=maybe", "cone_friction"),
+        ("substeps=x", "substeps"),
+    ):
+        with pytest.raises(ValueError, match=named):
+            PhysicsSettings().overridden([bad])
+    with pytest.raises(ValueError, match="constraint_erp"):
+        PhysicsSettings().overridden(["constraint_erp=2"])  # out of range: __post_init__ still checks

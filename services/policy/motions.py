@@ -40,11 +40,15 @@ class HandPose:
         x, y, z = self.pos
         return replace(self, pos=(x + dx, y + dy, z + dz), **kw)
 
+    def approach(self) -> np.ndarray:
+        """The approach axis (world, unit): forward turned by the yaw, raised by the pitch."""
+        cp = math.cos(self.pitch_rad)
+        return np.array([cp * math.cos(self.yaw_rad), cp * math.sin(self.yaw_rad), math.sin(self.pitch_rad)])
+
     def matrix(self, side: rb.Side) -> np.ndarray:
         """The TCP target (4x4, world) of this pose for ``side``."""
-        cp, sp = math.cos(self.pitch_rad), math.sin(self.pitch_rad)
         cy, sy = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
-        approach = np.array([cp * cy, cp * sy, sp])
+        approach = self.approach()
         horizontal = np.array([-sy, cy, 0.0]) * (1.0 if side == "left" else -1.0)
         up = np.cross(approach, horizontal)
         axis = math.cos(self.roll_rad) * horizontal + math.sin(self.roll_rad) * up
@@ -180,7 +184,7 @@ NOMINAL_GRABS = {
 
 def approach_vector(pitch_rad: float) -> np.ndarray:
     """The approach axis (world) of a hand pointing forward, pitched ``pitch_rad`` up."""
-    return np.array([math.cos(pitch_rad), 0.0, math.sin(pitch_rad)])
+    return HandPose((0.0, 0.0, 0.0), pitch_rad).approach()
 
 
 def cross_segments() -> list[Segment]:

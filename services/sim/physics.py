@@ -6,7 +6,7 @@ The defaults are the ones measured in `scripts/rope_experiments.py` and written 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 
 import pybullet as p
 
@@ -31,13 +31,13 @@ class PhysicsSettings:
     gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
     # Same build + same steps -> bit-identical states: keep the broadphase pair order fixed.
     deterministic_overlapping_pairs: bool = True
-    # Bullet's friction cone (True) or its pyramid approximation (False): the pyramid made the
-    # full scene 10-13% faster in four alternating bench/sim.py runs, but then a slipped overhand's
-    # bight no longer came out when its free end was pulled (tests/test_rope.py), so: the cone.
+    # Bullet's friction cone (True) or its pyramid approximation (False): the pyramid made the full
+    # scene ~10% faster at ERP 0.2 and not at 0.3 (bench/sim.py --physics), and with it a slipped
+    # overhand's bight no longer came out when its free end was pulled (tests/test_rope.py): the cone.
     cone_friction: bool = True
     # Error reduction of the non-contact constraints (the rope's joints, a grasp, the box tie) per
     # step: Bullet's 0.2 let the joints of the rope hung round the fingers open to 10.6-15.4% of
-    # a segment in a 5 s hold (seeds 2, 0, 5); 0.3: 10.0, 9.9, 9.1%. 0.5 (7.8-9.0%) changed the rope
+    # a segment in a 5 s hold (seeds 2, 0, 5); 0.3: 10.0, 9.9, 9.1%. 0.5 (8.0-8.4%) changed the rope
     # elsewhere: it slid off a hand holding still, a bow's bight stuck (tests). docs/rope.md.
     constraint_erp: float = 0.3
 
@@ -59,6 +59,27 @@ class PhysicsSettings:
     def as_dict(self) -> dict[str, object]:
         """Plain dict, for logging and for saving beside an artifact."""
         return asdict(self)
+
+    def overridden(self, assignments: list[str]) -> PhysicsSettings:
+        """A copy with ``FIELD=VALUE`` assignments applied (benchmarks and probes compare settings);
+        an unknown field or a value of the wrong kind raises ValueError naming it."""
+        kinds = {f.name: f.type for f in fields(self)}
+        changes: dict[str, object] = {}
+        for text in assignments:
+            name, sep, value = text.partition("=")
+            if not sep or name not in kinds or kinds[name] not in ("bool", "int", "float"):
+                settable = sorted(n for n, k in kinds.items() if k in ("bool", "int", "float"))
+                raise ValueError(f"physics setting {text!r}: want FIELD=VALUE with FIELD one of {settable}")
+            if kinds[name] == "bool":
+                if value.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(f"physics setting {text!r}: {name} takes true or false")
+                changes[name] = value.lower() in ("true", "1")
+            else:
+                try:
+                    changes[name] = int(value) if kinds[name] == "int" else float(value)
+                except ValueError:
+                    raise ValueError(f"physics setting {text!r}: {name} takes a number") from None
+        return replace(self, **changes)
 
 
 def apply(client_id: int, settings: PhysicsSettings) -> None:
