@@ -7,7 +7,7 @@ Runs take seconds to minutes; they are not part of the test suite.
 
     python scripts/rope_experiments.py speed
     python scripts/rope_experiments.py tug --force 5 10 20
-    python scripts/rope_experiments.py grip --variant model plain stick --links 60 80
+    python scripts/rope_experiments.py grip --seeds 10 --variant model plain limp
     python scripts/rope_experiments.py loop --stiffness 0 0.032
     python scripts/rope_experiments.py hold --seconds 20
     python scripts/rope_experiments.py scene-hold --seconds 5 --constraint-erp 0.2
@@ -25,7 +25,16 @@ import pybullet as p
 
 from knotlab import topology
 from knotlab.sim.physics import PhysicsSettings, apply
-from knotlab.sim.rope import Rope, RopeParams, drag, hold, prebuilt_curve, tug
+from knotlab.sim.rope import (
+    Rope,
+    RopeParams,
+    TugReport,
+    dress_slipped_overhand,
+    free_tail_links,
+    hold,
+    prebuilt_curve,
+    tug,
+)
 
 LIFT_M = np.array([0.0, 0.0, 1.0])  # build in the air, 1 m up
 
@@ -51,10 +60,11 @@ def build(kind: str, params: RopeParams, settings: PhysicsSettings, seed: int):
     return cid, rope, curve
 
 
-def knot(line: np.ndarray) -> tuple[int, int, bool]:
-    """(whole determinant, cut determinant, is_slip) of a centreline; (-1, -1, False) if it touches."""
+def knot(line: np.ndarray, apex: int | None = None) -> tuple[int, int, bool]:
+    """(whole determinant, cut determinant, is_slip) of a centreline, cut at the link `apex` (default:
+    the point farthest from the line between the ends); (-1, -1, False) if it touches."""
     try:
-        s = topology.slip_knot_test(line)
+        s = topology.slip_knot_test(line, apex_index=apex)
     except topology.TopologyError:
         return -1, -1, False
     return s.whole.determinant, s.cut.determinant, s.is_slip
@@ -214,74 +224,100 @@ def cmd_tug(args: argparse.Namespace) -> None:
             )
 
 
-def dress_slipped(cid: int, rope: Rope, apex: int, force_n: float, dt: float) -> None:
-    """Tighten a slipped overhand as one dresses a bow: standing end A held, the bight's apex pulled
-    away from it at 0.2 m/s for 0.5 s (limited to `force_n`), held 0.5 s, let go; the free end B is
-    left free."""
-    tug(cid, rope, force_n, 0.2, 0.5, hold_s=0.5, links=(0, apex), anchor_first=True, sample_every=10**9)
+def dressed(args: argparse.Namespace, rp: RopeParams, seed: int, install) -> tuple[int, Rope, int, bool]:
+    """A fresh pre-tied slipped overhand, dressed (gravity on), then gravity off unless --gravity:
+    (client, rope, apex link, still a slip knot after the dressing)."""
+    cid, rope, curve = build("slipped-overhand", rp, settings_from(args), seed)
+    if install is not None:
+        install(rope)
+    apex = curve.link_index("apex", rp.links)
+    dress_slipped_overhand(cid, rope, apex, args.tighten_force)
+    if not args.gravity:
+        p.setGravity(0, 0, 0, physicsClientId=cid)
+    return cid, rope, apex, knot(rope.centreline(), apex)[2]
+
+
+def _level(args: argparse.Namespace, cid: int, rope: Rope, force: float, speed: float, **kw) -> TugReport:
+    """One grip level: the standing end held, the other grab pulled at `speed` for --level-s, then
+    held as long, limited to `force`."""
+    return tug(
+        cid,
+        rope,
+        force,
+        speed,
+        args.level_s,
+        hold_s=args.level_s,
+        anchor_first=True,
+        sample_every=10**9,
+        **kw,
+    )
+
+
+def _show(values: list, dressed_ok: list[bool]) -> str:
+    """Per-seed levels: x = not a slip knot after dressing, - = never (released / held) up to the last level."""
+    return ", ".join(
+        "x" if not d else ("-" if v is None else f"{v:g}") for v, d in zip(values, dressed_ok, strict=True)
+    )
 
 
 def cmd_grip(args: argparse.Namespace) -> None:
+    """Per seed, two fresh dressed knots. Loop pull (hold): standing end A held, the bight's apex
+    pulled at rising force; held while the rope stays a slip knot and its free tail is drawn in by
+    at most --max-drawn links. Tail pull (release): A held, the free end B pulled at rising force;
+    released at the first level after which the whole rope and the cut piece read unknot."""
+    gravity = "gravity on" if args.gravity else "gravity off after dressing"
     print(
-        f"slipped overhand dressed at {args.tighten_force} N, then (hold) standing end A held, free end B pulled "
-        f"away at rising force, 0.2 m/s for {args.level_s} s + {args.level_s} s a level; (release) standing end free, "
-        f"zero gravity, the free end pulled at {args.release_force} N, 0.3 m/s for 1 s"
+        f"slipped overhand dressed at {args.tighten_force} N ({gravity}); each level pulls 0.2 m/s for "
+        f"{args.level_s} s and holds {args.level_s} s. loop: A held, apex pulled at {args.levels} N, held while slip "
+        f"and tail drawn in <= {args.max_drawn} links; tail: A held, free end pulled at {args.tail_levels} N"
     )
     print(
-        "| variant | links | k N·m/rad | held to N per seed (0: lost below the first level) | "
-        "all seeds held N | released (cut 3 -> 1) | steps/s |"
+        "| variant | links | friction | dressed | loop held to N per seed | tail released at N per seed | "
+        "all dressed seeds held N | released | steps/s |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name in args.variant:
         to_params, install = VARIANTS[name]
         for links in args.links:
             rp = to_params(params_from(args, links))
-            held, released, speed = [], [], []
+            ok_dressed, held, released, speed = [], [], [], []
             for seed in range(args.seeds):
-                for mode in ("hold", "release"):
-                    cid, rope, curve = build("slipped-overhand", rp, settings_from(args), seed)
-                    if install is not None:
-                        install(rope)
-                    apex = curve.link_index("apex", links)
-                    t0 = time.perf_counter()
-                    dress_slipped(cid, rope, apex, args.tighten_force, args.dt)
-                    steps = int(round(1.0 / args.dt))
-                    ok = knot(rope.centreline())[2]
-                    if mode == "hold":
-                        # standing end A held firmly (the rope weighs more than a weak two-sided
-                        # tug could carry); the free end B pulled away from it, force-limited
-                        level_held = 0.0
-                        for force in args.levels:
-                            if not ok:
-                                break
-                            rep = tug(
-                                cid,
-                                rope,
-                                force,
-                                0.2,
-                                args.level_s,
-                                hold_s=args.level_s,
-                                anchor_first=True,
-                                sample_every=10**9,
-                            )
-                            steps += rep.steps
-                            ok = knot(rope.centreline())[2]
-                            if ok:
-                                level_held = force
-                        held.append(level_held)
-                    else:
-                        p.setGravity(0, 0, 0, physicsClientId=cid)
-                        line = rope.centreline()
-                        drag(cid, rope, -1, line[-1] - line[0], args.release_force, 0.3, 1.0, hold_s=0.2)
-                        steps += int(round(1.2 / args.dt))
-                        whole, cut, slip = knot(rope.centreline())
-                        released.append(ok and whole == 1 and cut == 1)
-                    speed.append(steps / (time.perf_counter() - t0))
-                    p.disconnect(cid)
-            all_held = min(held)
+                t0 = time.perf_counter()
+                steps = 0
+                cid, rope, apex, ok = dressed(args, rp, seed, install)
+                ok_dressed.append(ok)
+                level_held = 0.0
+                tail0 = free_tail_links(rope)
+                for force in args.levels:
+                    if not ok:
+                        break
+                    rep = _level(args, cid, rope, force, 0.2, links=(0, apex))
+                    steps += rep.steps
+                    ok = knot(rope.centreline(), apex)[2] and tail0 - free_tail_links(rope) <= args.max_drawn
+                    if ok:
+                        level_held = force
+                held.append(level_held if ok_dressed[-1] else None)
+                p.disconnect(cid)
+                cid, rope, apex, ok = dressed(args, rp, seed, install)
+                level_released = None
+                for force in args.tail_levels:
+                    if not ok:
+                        break
+                    rep = _level(args, cid, rope, force, 0.3)
+                    steps += rep.steps
+                    whole, cut, _ = knot(rope.centreline(), apex)
+                    if whole == 1 and cut == 1:
+                        level_released = force
+                        break
+                released.append(level_released if ok_dressed[-1] else None)
+                p.disconnect(cid)
+                speed.append(steps / (time.perf_counter() - t0))
+            kept = [h for h, d in zip(held, ok_dressed, strict=True) if d]
+            n_rel = sum(1 for r, d in zip(released, ok_dressed, strict=True) if d and r is not None)
+
             print(
-                f"| {name} | {links} | {rp.bend_stiffness_nm_per_rad:.3f} | {held} | {all_held:g} | "
-                f"{sum(released)}/{len(released)} | {np.mean(speed):.0f} |",
+                f"| {name} | {links} | {rp.friction:g} | {sum(ok_dressed)}/{len(ok_dressed)} | {_show(held, ok_dressed)} | "
+                f"{_show(released, ok_dressed)} | {min(kept) if kept else 0:g} | {n_rel}/{sum(ok_dressed)} | {np.mean(speed):.0f} |",
                 flush=True,
             )
 
@@ -422,9 +458,23 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--duration", type=float, default=1.5, help="tug: s")
     ap.add_argument("--variant", nargs="+", default=["model"], choices=sorted(VARIANTS))
     ap.add_argument("--tighten-force", type=float, default=10.0, help="grip: dressing force, N")
-    ap.add_argument("--levels", type=float, nargs="+", default=[2.0, 5.0, 8.0], help="grip: tug forces, N")
-    ap.add_argument("--level-s", type=float, default=0.3, help="grip: s of pulling and of holding per level")
-    ap.add_argument("--release-force", type=float, default=5.0, help="grip: pull on the free end, N")
+    ap.add_argument(
+        "--levels", type=float, nargs="+", default=[2.0, 5.0, 8.0, 12.0], help="grip: loop-pull forces, N"
+    )
+    ap.add_argument(
+        "--tail-levels",
+        type=float,
+        nargs="+",
+        default=[1.0, 2.0, 3.0, 5.0, 8.0],
+        help="grip: tail-pull forces, N",
+    )
+    ap.add_argument("--level-s", type=float, default=0.6, help="grip: s of pulling and of holding per level")
+    ap.add_argument("--max-drawn", type=int, default=3, help="grip: tail links a held bight may draw in")
+    ap.add_argument(
+        "--gravity",
+        action="store_true",
+        help="grip: keep gravity on after dressing (the 0.8 kg rope's own weight then loads the tail)",
+    )
     ap.add_argument("--seconds", type=float, default=20.0, help="hold, scene-hold: s")
     ap.add_argument("--seed-list", type=int, nargs="+", default=[2, 0, 5], help="scene-hold: scenario seeds")
     args = ap.parse_args(argv)

@@ -20,6 +20,8 @@ from knotlab.sim.rope import (
     Rope,
     RopeParams,
     drag,
+    dress_slipped_overhand,
+    free_tail_links,
     hold,
     prebuilt_curve,
     resample_chain,
@@ -181,41 +183,51 @@ def test_same_build_and_steps_give_bit_identical_centrelines() -> None:
 # ------------------------------------------------------------------------------------------ grip
 
 GRIP_SEEDS = (0, 1, 2)
-GRIP_HOLD_N = 5.0  # the free end's pull while the standing end is held
-GRIP_DRESS_N = 10.0
+GRIP_LOOP_PULL_N = 5.0  # the pull on the bight's loop while the standing end is held
+GRIP_MAX_DRAWN_LINKS = 3  # a held bight may draw its free tail in by at most this (4.5 cm)
 
 
-def dressed_slipped_overhand(cid: int, seed: int) -> tuple[Rope, int]:
-    """A pre-tied slipped overhand, dressed as one dresses a bow: the standing end A held, the bight's
-    apex pulled away from it at 0.2 m/s for 0.5 s (limited to 10 N), held 0.5 s, let go."""
-    params = RopeParams()
+def dressed_slipped_overhand(cid: int, seed: int, params: RopeParams | None = None) -> tuple[Rope, int]:
+    """A pre-tied slipped overhand, dressed as one dresses a bow (standing end A held, the bight's
+    apex pulled away at 10 N), then gravity off: the 0.8 kg rope's own weight would hang on its free
+    tail and hold the bight in, a load a real cord's tail never puts on its knot."""
+    params = params or RopeParams()
     curve = prebuilt_curve("slipped-overhand")
     rope = Rope(cid, params, rotated(curve.points, seed))
     apex = curve.link_index("apex", params.links)
-    tug(cid, rope, GRIP_DRESS_N, 0.2, 0.5, hold_s=0.5, links=(0, apex), anchor_first=True)
-    assert topology.slip_knot_test(rope.centreline()).is_slip
+    dress_slipped_overhand(cid, rope, apex, 10.0)
+    assert topology.slip_knot_test(rope.centreline(), apex_index=apex).is_slip
+    p.setGravity(0, 0, 0, physicsClientId=cid)
     return rope, apex
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "grip is partial: with bending released at strand contacts (80 links, dressed at 10 N, standing "
-        "end held, free end pulled at 1-2-3-4-5-6-8 N) the bight held to 0, 8, 4, 3 N on seeds 0-3 "
-        "(constraint ERP 0.3; 8, 1, 8, 4 N at 0.2); "
-        "plain elastic bending 1, 1, 2, 0 N; static-friction constraints 4, 4, 8, 8 N but then the "
-        "bight never came out (0/4); the notes' first model < 0.5 N. See docs/rope.md, 'Grip'"
-    ),
-)
-def test_tightened_slipped_overhand_keeps_its_bight_under_a_pull(client: int) -> None:
-    """Standing end A held, free end B pulled away at 5 N: the knot stays a slip knot."""
+def loop_pull_keeps_the_bight(cid: int, seed: int, params: RopeParams | None = None) -> bool:
+    """Standing end A held, the bight's loop pulled away at 5 N (as one pulls a bow's loops): True
+    when the rope is still a slip knot and its free tail was not drawn into the knot."""
+    p.resetSimulation(physicsClientId=cid)
+    apply(cid, PhysicsSettings())
+    rope, apex = dressed_slipped_overhand(cid, seed, params)
+    tail = free_tail_links(rope)
+    tug(cid, rope, GRIP_LOOP_PULL_N, 0.2, 0.6, hold_s=0.6, links=(0, apex), anchor_first=True)
+    drawn = tail - free_tail_links(rope)
+    return (
+        topology.slip_knot_test(rope.centreline(), apex_index=apex).is_slip and drawn <= GRIP_MAX_DRAWN_LINKS
+    )
+
+
+def test_tightened_slipped_overhand_keeps_its_bight_when_its_loop_is_pulled(client: int) -> None:
+    """The grip a bow needs: its loops pulled against the standing part tighten it; the free tail is
+    not drawn through (docs/rope.md, 'Grip': held 5 N and more in every seed that dressed)."""
     for seed in GRIP_SEEDS:
-        p.resetSimulation(physicsClientId=client)
-        apply(client, PhysicsSettings())
-        rope, _ = dressed_slipped_overhand(client, seed)
-        for force in (2.0, GRIP_HOLD_N):
-            tug(client, rope, force, 0.2, 0.3, hold_s=0.3, anchor_first=True)
-        assert topology.slip_knot_test(rope.centreline()).is_slip, seed
+        assert loop_pull_keeps_the_bight(client, seed), seed
+
+
+def test_a_frictionless_rope_lets_the_pulled_bight_slide(client: int) -> None:
+    """Control for the test above: without friction between strands the same pull draws the tail
+    into the knot in at least one of the same seeds, so that test measures grip and not only the
+    knot's shape (the chain's link bumps still catch in some seeds: docs/rope.md)."""
+    slippery = replace(RopeParams(), friction=0.0)
+    assert not all(loop_pull_keeps_the_bight(client, seed, slippery) for seed in GRIP_SEEDS)
 
 
 def test_slipped_overhand_lets_its_bight_go_when_the_free_end_is_pulled(client: int) -> None:
@@ -225,7 +237,6 @@ def test_slipped_overhand_lets_its_bight_go_when_the_free_end_is_pulled(client: 
         p.resetSimulation(physicsClientId=client)
         apply(client, PhysicsSettings())
         rope, _ = dressed_slipped_overhand(client, seed)
-        p.setGravity(0, 0, 0, physicsClientId=client)
         line = rope.centreline()
         drag(client, rope, -1, line[-1] - line[0], 5.0, 0.3, 1.0, hold_s=0.2)
         after = topology.slip_knot_test(rope.centreline())
@@ -270,3 +281,5 @@ def test_physics_settings_take_named_overrides_and_refuse_bad_ones() -> None:
             PhysicsSettings().overridden([bad])
     with pytest.raises(ValueError, match="constraint_erp"):
         PhysicsSettings().overridden(["constraint_erp=2"])  # out of range: __post_init__ still checks
+    with pytest.raises(ValueError, match="contact_breaking_threshold_m"):
+        PhysicsSettings(contact_breaking_threshold_m=0.0)

@@ -40,6 +40,11 @@ class PhysicsSettings:
     # a segment in a 5 s hold (seeds 2, 0, 5); 0.3: 10.0, 9.9, 9.1%. 0.5 (8.0-8.4%) changed the rope
     # elsewhere: it slid off a hand holding still, a bow's bight stuck (tests). docs/rope.md.
     constraint_erp: float = 0.3
+    # Contacts are kept (and solved, as speculative ones) while two shapes are closer than this.
+    # Bullet's 0.02 m: 0.005 ran the full scene 1.78x real time instead of 1.55x but a dressed
+    # bow core then let its loop's tail in, and 0.01 gained nothing and kept a bight from coming out
+    # (docs/benchmarks.md).
+    contact_breaking_threshold_m: float = 0.02
 
     def __post_init__(self) -> None:
         if not self.time_step_s > 0.0:
@@ -48,6 +53,10 @@ class PhysicsSettings:
             raise ValueError(f"substeps must be >= 1, got {self.substeps}")
         if not 0.0 < self.constraint_erp <= 1.0:
             raise ValueError(f"constraint_erp must be in (0, 1], got {self.constraint_erp}")
+        if not self.contact_breaking_threshold_m > 0.0:
+            raise ValueError(
+                f"contact_breaking_threshold_m must be > 0, got {self.contact_breaking_threshold_m}"
+            )
         if self.solver_iterations < 1:
             raise ValueError(f"solver_iterations must be >= 1, got {self.solver_iterations}")
 
@@ -91,6 +100,7 @@ def apply(client_id: int, settings: PhysicsSettings) -> None:
         deterministicOverlappingPairs=int(settings.deterministic_overlapping_pairs),
         enableConeFriction=int(settings.cone_friction),
         erp=settings.constraint_erp,
+        contactBreakingThreshold=settings.contact_breaking_threshold_m,
         physicsClientId=client_id,
     )
     p.setGravity(*settings.gravity_m_s2, physicsClientId=client_id)

@@ -10,8 +10,9 @@ Bending stiffness is a torque `k * (z_i x z_{i+1})` between neighbouring links, 
 once per `stepSimulation()` call by `Rope.before_step()`, and switched off at joints whose links
 press on another strand of the same rope (free loops stay stiff, a knot core can close).
 
-Also here: `prebuilt_curve()` (centrelines for tests and the judge's controls) and `tug()` (the
-measured pull test: the rope's own links pulled apart by force-limited constraints).
+Also here: `prebuilt_curve()` (centrelines for tests and the judge's controls), `tug()` (the
+measured pull test: the rope's own links pulled apart by force-limited constraints), and the grip
+protocol's pieces (`dress_slipped_overhand()`, `free_tail_links()`).
 """
 
 from __future__ import annotations
@@ -804,6 +805,23 @@ def drag(
         p.changeConstraint(c, target.tolist(), maxForce=force_n, physicsClientId=cid)
         step()
     p.removeConstraint(c, physicsClientId=cid)
+
+
+def dress_slipped_overhand(client_id: int, rope: Rope, apex: int, force_n: float = 10.0) -> None:
+    """Tighten a slipped overhand as one dresses a bow: the standing end (link 0) held, the bight's
+    apex (link `apex`) pulled away from it at 0.2 m/s for 0.5 s (limited to `force_n`), held
+    0.5 s, let go. The free end is left free."""
+    tug(
+        client_id, rope, force_n, 0.2, 0.5, hold_s=0.5, links=(0, apex), anchor_first=True, sample_every=10**9
+    )
+
+
+def free_tail_links(rope: Rope) -> int:
+    """How many links at the rope's last end lie beyond its last contact with another strand: the
+    free tail's length outside a knot, in links (all links when no strand touches another). A
+    bight sliding out of a knot core draws this tail in. Reads the contacts of the last step."""
+    touching = np.flatnonzero(rope.touching_links())
+    return int(rope.params.links - 1 - touching.max()) if len(touching) else rope.params.links
 
 
 def hold(client_id: int, rope: Rope, link: int, force_n: float = 200.0) -> int:
