@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.knotlab-installed
 
-.PHONY: setup test demo lint bench model clean help
+.PHONY: setup browser test demo lint bench model clean help
 
 help:
 	@echo "make setup  - create .venv and install knotlab with its dev extras (quick when nothing changed)"
@@ -12,6 +12,7 @@ help:
 	@echo "make demo   - the main job on the local stack"
 	@echo "make lint   - ruff"
 	@echo "make bench  - benchmarks, results in bench/results/ and docs/benchmarks.md"
+	@echo "make model  - collect the expert's demonstrations and train the default CAE-LSTM (models/default)"
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -24,7 +25,15 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 setup: $(STAMP)
 
-test: setup
+# the dashboard test drives a real browser: Debian's chromium, installed once when missing
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+	  { echo "installing chromium for the dashboard test (apt-get)"; \
+	    $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get install -y -qq chromium >/dev/null 2>&1 || \
+	    { $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get update -qq >/dev/null 2>&1 && \
+	      $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get install -y -qq chromium >/dev/null; }; }
+
+test: setup browser
 	$(BIN)/python -m pytest -q
 
 demo: setup
@@ -36,6 +45,14 @@ lint: setup
 
 bench: setup
 	$(BIN)/python bench/run_all.py
+
+# The shipped default CAE-LSTM (docs/learning.md): the paper's experiment 1 data, 15 successful
+# overhand (pattern 1) and 15 successful bowknot demonstrations by the expert, the small config.
+# collect keeps successful runs only and stops with an error when too few succeed.
+model: setup
+	$(BIN)/knotlab collect --policy expert --knot overhand --pattern 1 --trials 15 --out data/demos/exp1
+	$(BIN)/knotlab collect --policy expert --knot bowknot --trials 15 --seed 21000 --out data/demos/exp1
+	$(BIN)/knotlab train --data data/demos/exp1 --config small --out models/default
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -96,66 +96,73 @@ def status(
 
 @app.command()
 def demo(
-    policy: Annotated[str, typer.Option(help="the policy the replica runs")] = "expert",
+    policy: Annotated[str, typer.Option(help="the policy the replicas run")] = "expert",
     knot: Annotated[str, typer.Option(help="overhand or bowknot")] = "overhand",
-    seed: Annotated[int, typer.Option(help="scenario seed")] = 100,
+    trials: Annotated[int, typer.Option(min=1, help="trials of the run")] = 2,
+    seed: Annotated[int, typer.Option(help="the first trial's scenario seed")] = 100,
+    sims: Annotated[int, typer.Option(min=1, help="sim workers (trials run in parallel)")] = 2,
 ) -> None:
-    """The main job on the local stack: bring it up, run one knot trial over the bus, show the
-    judged result and the recorded episode, take the stack down."""
+    """The main job on the local stack: bring it up, start a run of knot trials with a REST call
+    to the controller, follow it, print the success table and a recorded episode, take it down."""
     import httpx
 
-    from knotlab.directory import ServiceDirectory
-    from knotlab.messages import TrialSpec
     from knotlab.stack import Stack
-    from knotlab.trial_client import TrialError, run_trial_over_bus
 
     settings = _settings()
-    stack = Stack(settings)
+    stack = Stack(settings, {"sim": sims})
     code = 0
+    base = f"http://{settings.api_host}:{settings.api_port}"
+    headers = {"authorization": f"Bearer {settings.api_token}"} if settings.api_token else {}
     try:
         stack.start()
         if not stack.wait_ready(timeout_s=90):
             typer.echo("the stack did not come up: see the log lines above", err=True)
             raise typer.Exit(1)
-        from knotlab.bus import Bus
-
-        with Bus(settings, service="demo") as bus:
-            directory = ServiceDirectory(bus)
-            directory.wait_for(lambda live: len(live) >= 4, 10)
-            live = directory.live()
-            typer.echo(f"stack up on {','.join(settings.zenoh_listen)} (namespace {settings.ns!r}):")
-            for s in live:
-                typer.echo(f"  {s.kind:<9} {s.sid}")
-            health = httpx.get(f"http://{settings.api_host}:{settings.api_port}/health", timeout=10)
-            typer.echo(f"GET /health -> {health.status_code}, {len(health.json()['services'])} services")
-            spec = TrialSpec(f"demo-{knot}-{seed}-{int(time.time())}", knot=knot, seed=seed, policy=policy)
+        with httpx.Client(base_url=base, headers=headers, timeout=10) as http:
+            health = http.get("/health").json()
             typer.echo(
-                f"trial {spec.trial_id}: {policy} ties a{'n' if knot == 'overhand' else ''} {knot} "
-                f"(red-blue rope, seed {seed}) over the bus ..."
+                f"stack up on {','.join(settings.zenoh_listen)} (namespace {settings.ns!r}), controller {base}:"
             )
+            for s in health["services"]:
+                typer.echo(f"  {s['kind']:<9} {s['id']}")
+            body = {"policy": policy, "knot": knot, "trials": trials, "seed": seed, "note": "knotlab demo"}
+            typer.echo(f"POST /runs {body}")
+            made = http.post("/runs", json=body)
+            if made.status_code != 201:
+                typer.echo(f"the controller refused the run: {made.text}", err=True)
+                raise typer.Exit(1)
+            run_id = made.json()["run_id"]
+            seen: set[str] = set()
             t0 = time.perf_counter()
-            try:
-                result = run_trial_over_bus(
-                    bus, spec, directory.live("sim")[0].sid, directory.live("policy")[0].sid
-                )
-            except TrialError as exc:
-                typer.echo(f"trial failed to run: {exc}", err=True)
-                raise typer.Exit(1) from None
-            finally:
-                directory.close()
-            typer.echo(
-                f"judge: success={result.success} knot={result.knot_found!r} reason={result.reason!r} "
-                f"steps={result.steps} ({time.perf_counter() - t0:.1f} s)"
-            )
-        time.sleep(1.0)  # the recorder finishes the file shortly after the result
-        episodes = sorted((settings.data / "episodes").glob(f"*{spec.trial_id}*.mcap"))
+            while True:
+                run = http.get(f"/runs/{run_id}").json()
+                for row in run["trial_rows"]:
+                    if row["state"] in ("done", "error") and row["trial_id"] not in seen:
+                        seen.add(row["trial_id"])
+                        outcome = (
+                            f"success={row['success']} knot={row['knot_found']!r} reason={row['reason']!r}"
+                            if row["state"] == "done"
+                            else f"error: {row['error']}"
+                        )
+                        typer.echo(
+                            f"  [{len(seen)}/{trials}] {row['trial_id']} seed {row['seed']} on {row['sim_id']}: "
+                            f"{outcome} ({time.perf_counter() - t0:.0f} s)"
+                        )
+                if run["finished"]:
+                    break
+                time.sleep(0.5)
+            typer.echo("")
+            typer.echo(http.get("/stats", params={"format": "markdown"}).text)
+            typer.echo(f"dashboard: {base}/  (while a stack runs: knotlab up)")
+        time.sleep(1.0)  # the recorder finishes a file shortly after its result
+        episodes = sorted((settings.data / "episodes").glob(f"*{run_id}-0000*.mcap"))
         if episodes:
             from knotlab.recorder.episode import inspect_episode
 
             typer.echo(f"recorded: {episodes[-1]}")
             inspect_episode(episodes[-1])
         else:
-            typer.echo("the recorder wrote no file for the trial", err=True)
+            typer.echo("the recorder wrote no file for the first trial", err=True)
             code = 1
     finally:
         stack.stop()
@@ -365,6 +372,61 @@ def collect(
             f"knotlab collect: kept {report.kept} of {trials} after {report.attempts} attempts", err=True
         )
         raise typer.Exit(1)
+
+
+@app.command()
+def train(
+    data: Annotated[Path, typer.Option(help="dataset folder of recorded episodes (knotlab collect --out)")],
+    out: Annotated[
+        Path, typer.Option(help="checkpoint folder to write (model.safetensors, config.json, training.png)")
+    ],
+    config: Annotated[str, typer.Option(help="small (CPU default) or paper (Table I exactly)")] = "small",
+    cae_epochs: Annotated[int, typer.Option(min=1, help="CAE epochs (the paper: 300)")] = 300,
+    lstm_epochs: Annotated[int, typer.Option(min=1, help="LSTM epochs (the paper: 20000)")] = 20000,
+    keep: Annotated[str, typer.Option(help="success (the paper: only successful runs) or all")] = "success",
+    seed: Annotated[int, typer.Option(help="training seed")] = 0,
+) -> None:
+    """Train the paper's CAE-LSTM on recorded episodes: the CAE on the images, then the LSTM on
+    [image features, joints, proximity] scaled to [-1, 1]; writes a checkpoint the cae-lstm policy loads."""
+    from knotlab.policy.cae_lstm_train import TrainingError, TrainSettings
+    from knotlab.policy.cae_lstm_train import train as run_training
+
+    _settings()
+    try:
+        settings = TrainSettings(
+            config=config, cae_epochs=cae_epochs, lstm_epochs=lstm_epochs, keep=keep, seed=seed
+        )
+    except TrainingError as exc:
+        typer.echo(f"knotlab train: {exc}", err=True)
+        raise typer.Exit(2) from None
+    with _progress() as bar:
+        tasks = {
+            "cae": bar.add_task("CAE  (images)", total=cae_epochs, note=""),
+            "lstm": bar.add_task("LSTM (sequences)", total=lstm_epochs, note=""),
+        }
+
+        def tick(stage: str, epoch: int, epochs: int, loss: float) -> None:
+            bar.update(tasks[stage], completed=epoch + 1, note=f"loss {loss:.5f}")
+
+        try:
+            meta = run_training(data, out, settings, tick)
+        except TrainingError as exc:
+            typer.echo(f"knotlab train: {exc}", err=True)
+            raise typer.Exit(2) from None
+    t = meta["training"]
+    typer.echo(
+        json.dumps(
+            {
+                "out": str(out),
+                "model_id": meta["model_id"],
+                "episodes": meta["data"]["episodes"],
+                "steps": meta["data"]["steps"],
+                "cae_final_loss": round(t["cae_final_loss"], 6),
+                "lstm_final_loss": round(t["lstm_final_loss"], 6),
+                "seconds": round(t["cae_seconds"] + t["lstm_seconds"], 1),
+            }
+        )
+    )
 
 
 @app.command()

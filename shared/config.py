@@ -68,6 +68,12 @@ class Settings(BaseModel):
         le=600,
         description="lockstep: seconds the sim waits for a command before it ends the trial",
     )
+    model_dir: Path = Field(
+        Path("models/default"), description="policy: the CAE-LSTM checkpoint folder a replica loads"
+    )
+    trial_timeout_s: float = Field(
+        900.0, gt=0, description="controller: seconds a trial may run before it is counted as an error"
+    )
     foxglove_port: int = Field(0, ge=0, le=65535, description="recorder's Foxglove WebSocket port (0: off)")
 
     @field_validator("zenoh_connect", "zenoh_listen", mode="before")

@@ -19,6 +19,7 @@ IMAGE_SHAPE = (128, 128, 3)
 KNOTS = ("overhand", "bowknot")
 ROPES = ("red-blue", "white", "custom")
 CLOCKS = ("lockstep", "realtime")
+POLICIES = ("expert", "handcrafted", "cae-lstm")  # what a policy replica can build (knotlab.policy.base)
 PHASES = ("initial", "action1", "action2", "action3", "judge")
 
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from knotlab.bus import Bus
@@ -78,3 +80,34 @@ def test_open_and_close_refuse_bad_requests(stack) -> None:
     assert "error" in list(bus.query_json(close, payload=b"{}"))[0]
     with pytest.raises(TrialError, match="policy"):
         run_trial_over_bus(bus, TrialSpec("d", policy="cae-lstm"), sim, policy, timeout_s=10)
+
+
+def test_a_trial_over_the_bus_is_the_same_trajectory_as_in_process(stack, tmp_path) -> None:
+    """DESIGN.md: the in-process runner and the services, same spec and seed, identical trajectories
+    (lockstep): every observation's joints, proximity and camera bytes, and every command."""
+    from knotlab.inproc import run_trial
+    from knotlab.policy.base import make_policy
+    from knotlab.recorder.episode import EpisodeWriter
+    from knotlab.sim.world import World
+
+    bus, directory, data = stack
+    sim, policy = directory.live("sim")[0].sid, directory.live("policy")[0].sid
+    spec = TrialSpec("same-bus", knot="overhand", pattern=2, seed=314, max_steps=8, policy="expert")
+    over_bus = run_trial_over_bus(bus, spec, sim, policy, timeout_s=120)
+    with EpisodeWriter.create(tmp_path, "same-inproc") as writer:
+        in_process = run_trial(World(), make_policy("expert"), replace(spec, trial_id="same-inproc"), writer)
+    assert wait_until(lambda: list((data / "episodes").glob("*same-bus*.mcap")), 10)
+    bus_file = next((data / "episodes").glob("*same-bus*.mcap"))
+    assert wait_until(lambda: EpisodeReader(bus_file).status == "complete", 10)
+    with EpisodeReader(bus_file) as a, EpisodeReader(writer.path) as b:
+        sa, sb = list(a.steps()), list(b.steps())
+    assert len(sa) == len(sb) == 9 and over_bus.steps == in_process.steps == 8
+    for x, y in zip(sa, sb, strict=True):
+        assert x.step == y.step and np.array_equal(x.joints, y.joints) and x.proximity == y.proximity
+        assert np.array_equal(x.image, y.image)
+    for x, y in zip(sa[:-1], sb[:-1], strict=True):
+        assert np.array_equal(x.targets, y.targets)
+    # the one difference: a replica also answers the last observation (it cannot know that the
+    # sim stops there); in-process, the loop asks for no command after the last step
+    assert sb[-1].targets is None and sa[-1].targets is not None
+    assert over_bus.knot_found == in_process.knot_found and over_bus.reason == in_process.reason

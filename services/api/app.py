@@ -1,24 +1,162 @@
-"""The controller's FastAPI application (HTTP side only; the bus is handed in)."""
+"""The controller's FastAPI application (HTTP side only; the store, scheduler and bus are handed in).
+
+    GET  /health                 liveness, and the services seen on the bus
+    POST /runs                   queue a run: one condition x N trials (201; 422 names a bad field)
+    GET  /runs                   every run with its trial counts, newest first
+    GET  /runs/{run_id}          one run and its trials
+    POST /runs/{run_id}/cancel   cancel the run's queued trials
+    GET  /stats                  success rates with Wilson 95% intervals, as the paper's Tables II/III
+                                 (``?format=markdown`` for text)
+    GET  /trials/{tid}/camera.png  the newest camera frame of a running trial
+    GET  /                       the dashboard: services, queue, live camera, tables
+    GET  /docs                   OpenAPI
+
+With ``KNOTLAB_API_TOKEN`` set, every request but ``/health`` and the dashboard page itself needs
+``Authorization: Bearer <token>``.
+"""
 
 from __future__ import annotations
 
-from fastapi import FastAPI
+import hmac
+import io
+from pathlib import Path
+from typing import Any, Literal
+
+from fastapi import Depends, FastAPI, HTTPException, Request, Response
+from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
+from pydantic import BaseModel, ConfigDict, Field
 
 from knotlab import __version__
 from knotlab.directory import ServiceDirectory
 
+from . import stats
+from .camera import CameraFeed
+from .scheduler import Scheduler
+from .store import ResultsStore, RunError, RunRequest
 
-def create_app(directory: ServiceDirectory) -> FastAPI:
-    """The HTTP API over a live :class:`ServiceDirectory`."""
+DASHBOARD = Path(__file__).with_name("static") / "dashboard.html"
+
+
+class RunBody(BaseModel):
+    """The body of ``POST /runs``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    policy: str = Field(..., description="expert, handcrafted or cae-lstm: what the policy replicas run")
+    knot: Literal["overhand", "bowknot"] = "overhand"
+    rope: Literal["red-blue", "white", "custom"] = "red-blue"
+    pattern: int | None = Field(None, description="overhand only: 1, 2 or 3 (default 1)")
+    trials: int = Field(20, ge=1, le=10_000)
+    seed: int = Field(0, ge=0, description="the first trial's scenario seed; trial i gets seed + i")
+    randomise: bool = True
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    max_steps: int | None = Field(None, ge=1, description="cut trials short (plumbing checks, not science)")
+    rope_rgb: list[float] | None = None
+    rope_params: dict[str, float] | None = None
+    note: str = Field("", max_length=500)
+
+
+def create_app(
+    directory: ServiceDirectory,
+    store: ResultsStore | None = None,
+    scheduler: Scheduler | None = None,
+    camera: CameraFeed | None = None,
+    token: str = "",
+) -> FastAPI:
+    """The HTTP API over a live :class:`ServiceDirectory` (and, for runs, a store and scheduler)."""
     app = FastAPI(
         title="knotlab controller",
         version=__version__,
         description="Starts knot trials and reports success statistics like the paper's tables.",
     )
 
+    def authorised(request: Request) -> None:
+        if not token:
+            return
+        given = request.headers.get("authorization", "")
+        if not hmac.compare_digest(given.encode(), f"Bearer {token}".encode()):
+            raise HTTPException(
+                401, "missing or wrong bearer token (Authorization: Bearer <KNOTLAB_API_TOKEN>)"
+            )
+
+    def need_store() -> ResultsStore:
+        if store is None:
+            raise HTTPException(503, "this controller has no results store")
+        return store
+
+    @app.exception_handler(RunError)
+    def _run_error(request: Request, exc: RunError) -> JSONResponse:
+        status = 404 if "no run" in str(exc) or "no trial" in str(exc) else 422
+        return JSONResponse({"detail": str(exc)}, status_code=status)
+
     @app.get("/health", summary="Liveness of the controller and the services it sees on the bus")
     def health() -> dict:
         services = [{"kind": s.kind, "id": s.sid, "since": s.since} for s in directory.live()]
-        return {"status": "ok", "version": __version__, "services": services}
+        body: dict[str, Any] = {"status": "ok", "version": __version__, "services": services}
+        if store is not None:
+            body["queued"] = store.queued()
+        if scheduler is not None:
+            body["running"] = [a.__dict__ for a in scheduler.running()]
+        return body
+
+    @app.post(
+        "/runs",
+        status_code=201,
+        summary="Queue a run: one condition x N trials",
+        dependencies=[Depends(authorised)],
+    )
+    def create_run(body: RunBody) -> dict:
+        run = need_store().create_run(RunRequest(**body.model_dump()))
+        if scheduler is not None:
+            scheduler.wake()
+        return run
+
+    @app.get(
+        "/runs", summary="Every run with its trial counts, newest first", dependencies=[Depends(authorised)]
+    )
+    def list_runs() -> list[dict]:
+        return need_store().runs()
+
+    @app.get("/runs/{run_id}", summary="One run and its trials", dependencies=[Depends(authorised)])
+    def get_run(run_id: str) -> dict:
+        s = need_store()
+        return {**s.run(run_id), "trial_rows": [t.to_dict() for t in s.trials(run_id)]}
+
+    @app.post(
+        "/runs/{run_id}/cancel", summary="Cancel a run's queued trials", dependencies=[Depends(authorised)]
+    )
+    def cancel_run(run_id: str) -> dict:
+        cancelled = need_store().cancel_run(run_id)
+        return {**need_store().run(run_id), "just_cancelled": cancelled}
+
+    @app.get(
+        "/stats",
+        summary="Success rates with Wilson 95% intervals, laid out like the paper's tables",
+        dependencies=[Depends(authorised)],
+    )
+    def get_stats(format: Literal["json", "markdown"] = "json") -> Response:
+        rows = need_store().condition_counts()
+        if format == "markdown":
+            return PlainTextResponse(stats.markdown(rows), media_type="text/markdown")
+        return JSONResponse(stats.summary(rows))
+
+    @app.get(
+        "/trials/{trial_id}/camera.png",
+        summary="The newest camera frame of a running trial",
+        dependencies=[Depends(authorised)],
+    )
+    def camera_png(trial_id: str) -> Response:
+        frame = camera.latest(trial_id) if camera is not None else None
+        if frame is None:
+            raise HTTPException(404, f"no camera frame of trial {trial_id!r} (not running, or no frame yet)")
+        from PIL import Image
+
+        buf = io.BytesIO()
+        Image.fromarray(frame).save(buf, format="PNG")
+        return Response(buf.getvalue(), media_type="image/png", headers={"cache-control": "no-store"})
+
+    @app.get("/", response_class=HTMLResponse, summary="The dashboard", include_in_schema=False)
+    def dashboard() -> str:
+        return DASHBOARD.read_text()
 
     return app

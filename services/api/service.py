@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import sqlite3
+import sys
 
 import uvicorn
 
@@ -11,14 +13,22 @@ from knotlab.directory import ServiceDirectory
 from knotlab.runtime import ServiceRuntime
 
 from .app import create_app
+from .camera import CameraFeed
+from .scheduler import Scheduler
+from .store import ResultsStore
 
 DESCRIPTION = """\
 The knotlab controller service.
 
-Today it announces itself on the bus (liveliness token knot/svc/api/<id>, info queryable) and
-serves GET /health (200 with the live services it sees) on KNOTLAB_API_HOST:KNOTLAB_API_PORT
-(default 127.0.0.1:8000). Starting runs of trials and the success tables come with the
-controller issue."""
+It announces itself on the bus (liveliness token knot/svc/api/<id>, info queryable), keeps runs
+and trials in SQLite (KNOTLAB_DATA/controller.sqlite3, WAL: a restart loses nothing, trials left
+running are queued again), assigns queued trials to free sim workers and policy replicas seen on
+the bus, and serves on KNOTLAB_API_HOST:KNOTLAB_API_PORT (default 127.0.0.1:8000):
+
+  POST /runs {"policy": "expert", "knot": "overhand", "rope": "white", "pattern": 2, "trials": 20}
+  GET  /runs, /runs/<id>, /stats (?format=markdown), /health, / (dashboard), /docs (OpenAPI)
+
+With KNOTLAB_API_TOKEN set, requests need "Authorization: Bearer <token>"."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,11 +41,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.parse_args(argv)
     settings = settings_or_exit()
     # uvicorn installs its own SIGINT/SIGTERM handlers and returns from run() on either
+    try:
+        store = ResultsStore(settings.data / "controller.sqlite3")
+    except (RuntimeError, sqlite3.Error) as exc:
+        print(f"knotlab-api: results store: {exc}", file=sys.stderr)
+        return 2
     with ServiceRuntime("api", settings, install_signals=False) as runtime:
+        if settings.api_host not in ("127.0.0.1", "localhost", "::1") and not settings.api_token:
+            runtime.log.warning(
+                "the API is exposed without KNOTLAB_API_TOKEN: anyone who reaches the port can start runs",
+                host=settings.api_host,
+            )
         directory = ServiceDirectory(runtime.bus)
+        scheduler = Scheduler(store, runtime.bus, directory, trial_timeout_s=settings.trial_timeout_s)
+        camera = CameraFeed(runtime.bus)
+        scheduler.start()
         try:
             config = uvicorn.Config(
-                create_app(directory),
+                create_app(directory, store, scheduler, camera, token=settings.api_token),
                 host=settings.api_host,
                 port=settings.api_port,
                 log_level="warning",
@@ -44,7 +67,10 @@ def main(argv: list[str] | None = None) -> int:
             )
             uvicorn.Server(config).run()
         finally:
+            scheduler.stop()
+            camera.close()
             directory.close()
+            store.close()
     return 0
 
 

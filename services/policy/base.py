@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from knotlab.messages import Command, Observation, State, TrialSpec
+from knotlab.messages import POLICIES, Command, Observation, State, TrialSpec
 
-POLICY_NAMES = ("expert", "handcrafted", "cae-lstm")
+POLICY_NAMES = POLICIES
 
 
 class PolicyError(ValueError):
@@ -59,7 +59,7 @@ def make_policy(name: str, model_dir: Path | None = None) -> Policy:
 
         return HandcraftedPolicy()
     if name == "cae-lstm":
-        raise PolicyError(
-            "cae-lstm: the learned policy is not built yet (it comes after the expert's demonstrations)"
-        )
+        from .cae_lstm import CaeLstmPolicy
+
+        return CaeLstmPolicy(model_dir)
     raise PolicyError(f"unknown policy {name!r}; known: {', '.join(POLICY_NAMES)}")

@@ -75,7 +75,7 @@ class PolicyReplica:
         if len(self.trials) >= self.capacity:
             return {"error": f"busy: {len(self.trials)}/{self.capacity} trials"}
         try:
-            policy = make_policy(spec.policy or "expert")
+            policy = make_policy(spec.policy or "expert", self.rt.settings.model_dir)
         except PolicyError as exc:
             return {"error": str(exc)}
         policy.reset(spec)

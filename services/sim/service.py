@@ -77,13 +77,14 @@ class SimWorker:
             return {"error": spec}
         if not self._busy.acquire(blocking=False):
             return {"error": "busy: this sim worker is running a trial"}
+        self.rt.load = 1  # from here on, info says busy: a scheduler asks before it assigns
         try:
             obs = self.world.reset(spec)
         except Exception as exc:  # a world that cannot be built must not take the service down
+            self.rt.load = 0
             self._busy.release()
             self.rt.log.error("reset failed", trial=spec.trial_id, exc_info=True)
             return {"error": f"reset failed: {exc}"}
-        self.rt.load = 1
         self._trials.put((spec, obs))
         return {"trial_id": spec.trial_id, "step": obs.step}
 

@@ -1,0 +1,134 @@
+"""The learned policy: the paper's CAE-LSTM acting online from camera, joints and proximity alone.
+
+Per step (the paper's online loop): the camera image -> the CAE's 30 features; [features, 14
+joints, proximity] scaled to [-1, 1] -> one LSTM step (hidden state carried over; h0 = 0 at every
+reset) -> the predicted next step, whose 14 joints, scaled back, are the robot's next targets
+(clipped to the joint limits; the world's safety layer limits the jump per step).
+
+A checkpoint is a folder written by :mod:`.cae_lstm_train` (``model.safetensors`` +
+``config.json``); anything missing or inconsistent in it is a :class:`PolicyError` naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from knotlab import robot as rb
+from knotlab.messages import JOINT_DIM, Command, Observation, TrialSpec
+
+from .base import Policy, PolicyError
+from .cae_lstm_model import CAE, ModelConfig, Scaler, StepLSTM, images_to_tensor
+from .cae_lstm_train import CHECKPOINT_FORMAT
+
+DEFAULT_MODEL_DIR = Path("models/default")
+
+
+class CheckpointError(PolicyError):
+    """A checkpoint folder cannot be loaded; the message names the file and what is wrong."""
+
+
+def load_checkpoint(folder: Path) -> tuple[dict, CAE, StepLSTM, Scaler]:
+    """(config.json content, CAE, LSTM, scaler) of a checkpoint folder, the nets in eval mode."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    folder = Path(folder)
+    meta_path, weights_path = folder / "config.json", folder / "model.safetensors"
+    for path in (meta_path, weights_path):
+        if not path.is_file():
+            raise CheckpointError(
+                f"cae-lstm checkpoint: {path} is missing (make model, or knotlab train --out {folder})"
+            )
+    try:
+        meta = json.loads(meta_path.read_text())
+    except ValueError as exc:
+        raise CheckpointError(f"cae-lstm checkpoint: {meta_path} is not JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise CheckpointError(
+            f"cae-lstm checkpoint: {meta_path} has format {found!r}, expected {CHECKPOINT_FORMAT!r}"
+        )
+    try:
+        cfg = ModelConfig.from_dict(meta["model"])
+        scaler = Scaler.from_dict(meta["scaler"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(
+            f"cae-lstm checkpoint: {meta_path}: bad model or scaler entry ({exc!r})"
+        ) from None
+    if scaler.low.shape != (cfg.lstm_io,) or scaler.high.shape != (cfg.lstm_io,):
+        raise CheckpointError(f"cae-lstm checkpoint: {meta_path}: scaler bounds are not {cfg.lstm_io} values")
+    try:
+        weights = load_file(str(weights_path))
+    except (SafetensorError, OSError) as exc:
+        raise CheckpointError(
+            f"cae-lstm checkpoint: {weights_path} is not a safetensors file ({exc})"
+        ) from None
+    cae, lstm = CAE(cfg), StepLSTM(cfg)
+    try:
+        cae.load_state_dict({k[4:]: v for k, v in weights.items() if k.startswith("cae.")})
+        lstm.load_state_dict({k[5:]: v for k, v in weights.items() if k.startswith("lstm.")})
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise CheckpointError(
+            f"cae-lstm checkpoint: {weights_path} does not fit its config.json: {first}"
+        ) from None
+    cae.eval()
+    lstm.eval()
+    return meta, cae, lstm, scaler
+
+
+_LOADED: dict[tuple[str, int, int], tuple[dict, CAE, StepLSTM, Scaler]] = {}
+
+
+def _shared_checkpoint(folder: Path) -> tuple[dict, CAE, StepLSTM, Scaler]:
+    """One loaded copy per checkpoint folder and file versions: a replica binds many trials, and the
+    nets are only read (eval mode, no grad); each policy keeps its own recurrent state."""
+    try:
+        key = (
+            str(folder.resolve()),
+            (folder / "config.json").stat().st_mtime_ns,
+            (folder / "model.safetensors").stat().st_mtime_ns,
+        )
+    except OSError:
+        return load_checkpoint(folder)  # names what is missing
+    if key not in _LOADED:
+        _LOADED.clear()
+        _LOADED[key] = load_checkpoint(folder)
+    return _LOADED[key]
+
+
+class CaeLstmPolicy(Policy):
+    """The paper's model, one trial at a time (a replica builds one per bound trial)."""
+
+    name = "cae-lstm"
+
+    def __init__(self, model_dir: Path | None = None):
+        self.model_dir = Path(model_dir) if model_dir is not None else DEFAULT_MODEL_DIR
+        self.meta, self.cae, self.lstm, self.scaler = _shared_checkpoint(self.model_dir)
+        self.features = int(self.meta["model"]["features"])
+        self._state: tuple[torch.Tensor, torch.Tensor] | None = None
+        torch.set_num_threads(1)  # one trial per core: replicas scale out, not up
+
+    @property
+    def model_id(self) -> str:
+        return str(self.meta["model_id"])
+
+    def reset(self, spec: TrialSpec) -> None:
+        self._state = None  # h0 = c0 = 0, as in the paper
+
+    @torch.no_grad()
+    def act(self, obs: Observation) -> Command:
+        features = self.cae.encode(images_to_tensor(obs.image[None]))[0].numpy().astype(np.float64)
+        x = np.concatenate([features, obs.joints, [obs.proximity]])
+        scaled = torch.from_numpy(self.scaler.scale(x))[None, None]
+        pred, self._state = self.lstm(scaled, self._state)
+        nxt = self.scaler.unscale(pred[0, 0].numpy())
+        targets = np.clip(nxt[self.features : self.features + JOINT_DIM], rb.JOINT_LOWER, rb.JOINT_UPPER)
+        return Command(obs.trial_id, obs.step, targets, phase="")
+
+    def hidden_state(self) -> np.ndarray | None:
+        return None if self._state is None else self._state[0][0, 0].numpy().copy()

@@ -1,0 +1,198 @@
+"""The paper's CAE-LSTM: Table I's shapes, training on recorded episodes, the checkpoint, and the
+learned policy acting from sensors alone, in-process and as a replica over zenoh.
+
+The episodes are short expert runs kept whatever their outcome (``keep="all"``): these tests check
+the learning machinery, not knotting success (docs/learning.md)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from knotlab import robot as rb
+from knotlab.bus import Bus
+from knotlab.config import load_settings
+from knotlab.directory import ServiceDirectory
+from knotlab.evaluate import run_collect
+from knotlab.messages import Observation, PolicyStep, TrialSpec
+from knotlab.policy.base import make_policy
+from knotlab.policy.cae_lstm import CaeLstmPolicy, CheckpointError, load_checkpoint
+from knotlab.policy.cae_lstm_model import CAE, CONFIGS, Scaler, StepLSTM
+from knotlab.policy.cae_lstm_train import TrainingError, TrainSettings, load_episodes, train
+from knotlab.recorder.episode import EpisodeReader
+from knotlab.trial_client import run_trial_over_bus
+
+from conftest import PY, Procs, stack_env, wait_until
+
+QUICK = TrainSettings(config="small", cae_epochs=6, lstm_epochs=150, keep="all", seed=3)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demos")
+    template = TrialSpec("t", knot="overhand", pattern=1, max_steps=8)
+    report = run_collect(template, "expert", out, trials=2, keep="all", seed=20000)
+    assert report.kept == 2
+    return out
+
+
+@pytest.fixture(scope="module")
+def model(demos: Path, tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("model")
+    return out, train(demos, out, QUICK)
+
+
+def test_the_paper_config_is_table_one() -> None:
+    cfg = CONFIGS["paper"]
+    cae, lstm = CAE(cfg), StepLSTM(cfg)
+    convs = [m for m in cae.encoder.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.out_channels, c.kernel_size, c.stride, c.padding) for c in convs] == [
+        (32, (6, 6), (2, 2), (1, 1)),
+        (64, (6, 6), (2, 2), (1, 1)),
+        (128, (6, 6), (2, 2), (1, 1)),
+    ]
+    linears = [m.out_features for m in cae.modules() if isinstance(m, torch.nn.Linear)]
+    assert linears == [1000, 30, 1000, 128 * 14 * 14]
+    deconvs = [m.out_channels for m in cae.decoder.modules() if isinstance(m, torch.nn.ConvTranspose2d)]
+    assert deconvs == [64, 32, 3]
+    assert sum(isinstance(m, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)) for m in cae.modules()) == 9
+    cae.eval()
+    with torch.no_grad():
+        features, recon = cae(torch.rand(2, 3, 128, 128))
+    assert features.shape == (2, 30) and recon.shape == (2, 3, 128, 128)
+    assert float(recon.min()) >= 0.0 and float(recon.max()) <= 1.0
+    assert (lstm.lstm.input_size, lstm.lstm.hidden_size, lstm.lstm.num_layers) == (45, 250, 1)
+    with torch.no_grad():
+        out, (h, c) = lstm(torch.zeros(1, 5, 45))
+    assert out.shape == (1, 5, 45) and h.shape == (1, 1, 250) and float(out.abs().max()) <= 1.0
+
+
+def test_the_scaler_maps_the_data_range_into_minus_one_to_one() -> None:
+    data = np.array([[0.0, 5.0, 2.0], [10.0, 5.0, 4.0], [5.0, 5.0, 3.0]])
+    s = Scaler.fit(data, margin=0.0)
+    scaled = s.scale(data)
+    assert np.allclose(scaled[:, 0], [-1, 1, 0]) and np.allclose(scaled[:, 1], 0.0)  # a constant maps to 0
+    assert np.allclose(s.unscale(scaled)[:, [0, 2]], data[:, [0, 2]])
+    wide = Scaler.fit(data)  # the default margin keeps the data strictly inside (-1, 1)
+    assert np.abs(wide.scale(data)[:, 0]).max() < 1.0
+
+
+def test_training_lowers_both_losses_and_writes_a_self_describing_checkpoint(demos, model) -> None:
+    out, meta = model
+    t = meta["training"]
+    assert t["cae_loss"][-1] < t["cae_loss"][0] and t["lstm_loss"][-1] < t["lstm_loss"][0]
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["model_id"] == meta["model_id"] and saved["model_id"].startswith("cae-lstm-small-")
+    assert saved["data"]["episodes"] == 2 and saved["data"]["steps"] == load_episodes(demos, "all").steps
+    assert saved["data"]["digest"] == load_episodes(demos, "all").digest and saved["data"]["keep"] == "all"
+    assert len(saved["scaler"]["low"]) == 45 and saved["training"]["config"] == "small"
+    assert (out / "training.png").stat().st_size > 1000
+    assert (out / "model.safetensors").stat().st_size < 5_000_000  # the shipped default must stay a few MB
+    # same data, same settings, same seed: the same weights
+    again = train(demos, out.parent / "again", QUICK)
+    assert again["model_id"] == meta["model_id"]
+
+
+def test_the_policy_acts_from_camera_joints_and_proximity_alone(demos, model) -> None:
+    out, meta = model
+    policy = make_policy("cae-lstm", out)
+    assert isinstance(policy, CaeLstmPolicy) and not policy.privileged and policy.model_id == meta["model_id"]
+    reader = EpisodeReader(next(demos.glob("*.mcap")))
+    steps = list(reader.steps())
+    spec = TrialSpec("learned", knot="overhand", pattern=1)
+    policy.reset(spec)
+    commands = []
+    for s in steps[:4]:
+        obs = Observation("learned", s.step, s.sim_time_s, s.joints, s.proximity, s.image)
+        commands.append(policy.act(obs))
+    assert all(c.targets.shape == (14,) and np.isfinite(c.targets).all() for c in commands)
+    assert all((c.targets >= rb.JOINT_LOWER).all() and (c.targets <= rb.JOINT_UPPER).all() for c in commands)
+    assert policy.hidden_state().shape == (CONFIGS["small"].lstm_hidden,)
+    # the recurrent state carries over within a trial and is zero again after a reset (h0 = 0)
+    policy.reset(spec)
+    first = policy.act(Observation("learned", 0, 0.0, steps[0].joints, steps[0].proximity, steps[0].image))
+    assert np.array_equal(first.targets, commands[0].targets)
+    again = policy.act(Observation("learned", 0, 0.0, steps[0].joints, steps[0].proximity, steps[0].image))
+    assert not np.array_equal(again.targets, first.targets)
+
+
+def test_bad_checkpoints_and_data_are_refused_by_name(demos, model, tmp_path) -> None:
+    out, _ = model
+    with pytest.raises(CheckpointError, match="config.json is missing"):
+        load_checkpoint(tmp_path / "nowhere")
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "model.safetensors").write_bytes((out / "model.safetensors").read_bytes()[:1000])
+    (broken / "config.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="config.json is not JSON"):
+        load_checkpoint(broken)
+    meta = json.loads((out / "config.json").read_text())
+    (broken / "config.json").write_text(json.dumps({**meta, "format": "something/9"}))
+    with pytest.raises(CheckpointError, match="format"):
+        load_checkpoint(broken)
+    (broken / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="model.safetensors is not a safetensors file"):
+        load_checkpoint(broken)
+    (broken / "model.safetensors").write_bytes((out / "model.safetensors").read_bytes())
+    (broken / "config.json").write_text(json.dumps({**meta, "model": {**meta["model"], "fc_hidden": 64}}))
+    with pytest.raises(CheckpointError, match="does not fit its config.json"):
+        load_checkpoint(broken)
+
+    with pytest.raises(TrainingError, match="no successful complete episodes"):
+        load_episodes(demos, "success")  # the expert's short runs did not knot
+    with pytest.raises(TrainingError, match="not a folder"):
+        load_episodes(tmp_path / "nothing", "all")
+    with pytest.raises(TrainingError, match="config"):
+        TrainSettings(config="huge")
+
+
+@pytest.fixture
+def replica_stack(tmp_path, model) -> Iterator[tuple[Bus, ServiceDirectory]]:
+    env = stack_env(tmp_path, KNOTLAB_COMMAND_TIMEOUT_S="5", KNOTLAB_MODEL_DIR=str(model[0]))
+    procs = Procs()
+    router = Bus(load_settings(env), service="router", mode="router", connect=[])
+    for module in ("knotlab.sim.service", "knotlab.policy.service"):
+        procs.start([PY, "-m", module], env)
+    bus = Bus(load_settings(env), service="client")
+    directory = ServiceDirectory(bus)
+    try:
+        assert directory.wait_for(lambda live: {s.kind for s in live} >= {"sim", "policy"}, 40)
+        yield bus, directory
+    finally:
+        directory.close()
+        bus.close()
+        procs.cleanup()
+        router.close()
+
+
+def test_a_learned_replica_drives_a_sim_over_the_bus(replica_stack, model) -> None:
+    bus, directory = replica_stack
+    sim, policy = directory.live("sim")[0].sid, directory.live("policy")[0].sid
+    spec = TrialSpec("learned-bus", knot="overhand", pattern=1, seed=7, max_steps=4, policy="cae-lstm")
+    steps = bus.subscribe_fifo(bus.keys.trial(spec.trial_id, "policy"), 64)
+    result = run_trial_over_bus(bus, spec, sim, policy, timeout_s=120)
+    assert result.error == "" and result.steps == 4
+    seen: list[PolicyStep] = []
+
+    def drain() -> bool:
+        while (sample := steps.try_recv()) is not None:
+            if (step := bus.decode(sample, PolicyStep)) is not None:
+                seen.append(step)
+        return len(seen) >= 4
+
+    assert wait_until(drain, 5)
+    steps.undeclare()
+    assert len(seen) >= 4 and all(s.model_id == model[1]["model_id"] for s in seen)
+    assert all(s.hidden.shape == (CONFIGS["small"].lstm_hidden,) for s in seen)
+
+
+def test_training_settings_are_the_papers_by_default() -> None:
+    s = TrainSettings()
+    assert (s.cae_epochs, s.lstm_epochs, s.batch, s.lr, s.keep) == (300, 20000, 24, 1e-3, "success")
+    assert replace(s, config="paper").config == "paper"
