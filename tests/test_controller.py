@@ -146,6 +146,32 @@ def test_the_dashboard_shows_services_runs_and_tables_in_a_real_browser(stack: S
     assert 'class="run"' in dom and "0.0% (0/" in dom and 'id="rates"' in dom
 
 
+def test_the_live_camera_of_a_running_trial_is_served_as_png(stack: Stack) -> None:
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    run_id = stack.http.post("/runs", json={"policy": "expert", "trials": 1, "max_steps": 25}).json()[
+        "run_id"
+    ]
+    trial = f"{run_id}-0000"
+    assert wait_until(lambda: stack.run(run_id)["states"]["running"] == 1, 60, poll_s=0.2)
+    frames = []
+
+    def fetch() -> bool:
+        r = stack.http.get(f"/trials/{trial}/camera.png")
+        if r.status_code == 200:
+            frames.append(r)
+        return len(frames) >= 2
+
+    assert wait_until(fetch, 30, poll_s=0.3), "no camera frame while the trial ran"
+    assert frames[0].headers["content-type"] == "image/png"
+    image = np.asarray(Image.open(io.BytesIO(frames[-1].content)))
+    assert image.shape == (128, 128, 3) and image.std() > 5  # a scene, not a blank
+    stack.wait_finished(run_id, 120)
+
+
 def test_a_killed_sim_and_a_killed_controller_lose_no_trial(tmp_path) -> None:
     stack = Stack(tmp_path, sims=2)
     try:

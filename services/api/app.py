@@ -146,7 +146,10 @@ def create_app(
         dependencies=[Depends(authorised)],
     )
     def camera_png(trial_id: str) -> Response:
-        frame = camera.latest(trial_id) if camera is not None else None
+        try:
+            frame = camera.latest(trial_id) if camera is not None else None
+        except ValueError as exc:  # an id that cannot be a key chunk
+            raise HTTPException(422, f"trial_id: {exc}") from None
         if frame is None:
             raise HTTPException(404, f"no camera frame of trial {trial_id!r} (not running, or no frame yet)")
         from PIL import Image
