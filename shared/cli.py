@@ -430,6 +430,32 @@ def train(
 
 
 @app.command()
+def pca(
+    episodes: Annotated[list[Path], typer.Argument(help="episode .mcap files or folders of them")],
+    out: Annotated[Path, typer.Option(help="folder for pca.png and pca.json")] = Path("pca"),
+) -> None:
+    """The paper's analysis of a learned policy: PCA of its LSTM hidden states over recorded
+    episodes (trajectories in PC1-PC2 and PC1-PC3, each episode's averaged state by condition)."""
+    from knotlab.policy.hidden_pca import AnalysisError, analyse
+
+    try:
+        summary = analyse(episodes, out)
+    except AnalysisError as exc:
+        typer.echo(f"knotlab pca: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(
+        json.dumps(
+            {
+                "out": str(out),
+                "episodes": summary["episodes"],
+                "steps": summary["steps"],
+                "explained_variance_ratio": summary["explained_variance_ratio"],
+            }
+        )
+    )
+
+
+@app.command()
 def inspect(file: Annotated[Path, typer.Argument(help="an episode .mcap file")]) -> None:
     """Print an episode's channels, message counts, duration, spec and result."""
     from knotlab.recorder.episode import inspect_episode

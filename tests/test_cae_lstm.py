@@ -196,3 +196,48 @@ def test_training_settings_are_the_papers_by_default() -> None:
     s = TrainSettings()
     assert (s.cae_epochs, s.lstm_epochs, s.batch, s.lr, s.keep) == (300, 20000, 24, 1e-3, "success")
     assert replace(s, config="paper").config == "paper"
+
+
+def test_knotlab_train_explains_itself_and_refuses_bad_input_in_one_line(demos, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    knotlab = str(Path(sys.executable).parent / "knotlab")
+    helped = subprocess.run([knotlab, "train", "--help"], capture_output=True, text=True, timeout=60)
+    assert helped.returncode == 0 and "CAE-LSTM" in helped.stdout and "--lstm-epochs" in helped.stdout
+    for args, says in (
+        (["--data", str(tmp_path / "none"), "--out", str(tmp_path / "m")], "not a folder"),
+        (["--data", str(demos), "--out", str(tmp_path / "m")], "no successful complete episodes"),
+        (["--data", str(demos), "--out", str(tmp_path / "m"), "--config", "huge"], "config"),
+    ):
+        done = subprocess.run([knotlab, "train", *args], capture_output=True, text=True, timeout=120)
+        assert done.returncode == 2 and says in done.stderr and "Traceback" not in done.stderr, done.stderr
+    assert not (tmp_path / "m").exists()
+
+
+def test_the_hidden_states_of_learned_trials_are_analysed_as_in_the_paper(demos, model, tmp_path) -> None:
+    from knotlab.inproc import run_trial
+    from knotlab.policy.hidden_pca import AnalysisError, analyse
+    from knotlab.recorder.episode import EpisodeWriter
+    from knotlab.sim.world import World
+
+    world, policy = World(), make_policy("cae-lstm", model[0])
+    episodes = tmp_path / "episodes"
+    episodes.mkdir()
+    for spec in (
+        TrialSpec("pca-overhand", knot="overhand", pattern=1, seed=3, max_steps=6, policy="cae-lstm"),
+        TrialSpec("pca-bow", knot="bowknot", rope="white", seed=4, max_steps=6, policy="cae-lstm"),
+    ):
+        with EpisodeWriter.create(episodes, spec.trial_id) as writer:
+            run_trial(world, policy, spec, writer)
+    summary = analyse([episodes], tmp_path / "pca")
+    assert summary["episodes"] == 2 and summary["steps"] == 12 and summary["hidden_size"] == 100
+    ratio = summary["explained_variance_ratio"]
+    assert len(ratio) == 3 and ratio == sorted(ratio, reverse=True) and 0 < sum(ratio) <= 1.0001
+    assert {e["condition"] for e in summary["per_episode"]} == {"overhand p1, red-blue", "bowknot, white"}
+    assert (tmp_path / "pca" / "pca.png").stat().st_size > 1000
+    assert json.loads((tmp_path / "pca" / "pca.json").read_text())["episodes"] == 2
+    with pytest.raises(AnalysisError, match="has hidden states"):
+        analyse([demos], tmp_path / "nothing")  # the expert has no recurrent state
+    with pytest.raises(AnalysisError, match="no such file"):
+        analyse([tmp_path / "missing.mcap"], tmp_path / "nothing")
