@@ -170,6 +170,112 @@ def demo(
     raise typer.Exit(code)
 
 
+runs_app = typer.Typer(
+    help="Runs of knot trials on the controller of a running stack (knotlab up, docker compose up).",
+    no_args_is_help=True,
+)
+app.add_typer(runs_app, name="runs")
+
+
+def _controller():
+    import httpx
+
+    settings = _settings()
+    headers = {"authorization": f"Bearer {settings.api_token}"} if settings.api_token else {}
+    return httpx.Client(
+        base_url=f"http://{settings.api_host}:{settings.api_port}", headers=headers, timeout=15
+    )
+
+
+def _call(http, method: str, path: str, **kw):
+    import httpx
+
+    try:
+        r = http.request(method, path, **kw)
+    except httpx.HTTPError as exc:
+        typer.echo(
+            f"knotlab runs: no controller at {http.base_url} ({exc}); start a stack with knotlab up", err=True
+        )
+        raise typer.Exit(1) from None
+    if r.status_code >= 400:
+        detail = (
+            r.json().get("detail")
+            if r.headers.get("content-type", "").startswith("application/json")
+            else r.text
+        )
+        typer.echo(f"knotlab runs: {method} {path} -> {r.status_code}: {detail}", err=True)
+        raise typer.Exit(2 if r.status_code in (401, 404, 422) else 1)
+    return r
+
+
+@runs_app.command("start")
+def runs_start(
+    policy: Annotated[str, typer.Option(help="expert, handcrafted or cae-lstm")] = "expert",
+    knot: Annotated[str, typer.Option(help="overhand or bowknot")] = "overhand",
+    rope: Annotated[str, typer.Option(help="red-blue (training) or white (unseen)")] = "red-blue",
+    pattern: Annotated[int | None, typer.Option(help="overhand only: 1, 2 or 3 (default 1)")] = None,
+    trials: Annotated[int, typer.Option(min=1, help="trials of the run (the paper: 20)")] = 20,
+    seed: Annotated[int, typer.Option(help="the first trial's scenario seed")] = 0,
+    max_steps: Annotated[int | None, typer.Option(min=1, help="cut trials short (plumbing checks)")] = None,
+    follow: Annotated[
+        bool, typer.Option(help="follow the run with a progress bar, then print the tables")
+    ] = True,
+) -> None:
+    """Queue a run (POST /runs) and, by default, follow it to the end."""
+    body = {"policy": policy, "knot": knot, "rope": rope, "trials": trials, "seed": seed}
+    if pattern is not None:
+        body["pattern"] = pattern
+    if max_steps is not None:
+        body["max_steps"] = max_steps
+    with _controller() as http:
+        run = _call(http, "POST", "/runs", json=body).json()
+        typer.echo(
+            f"queued {run['run_id']}: {policy} {knot} {rope} pattern {run['pattern']}, {trials} trials"
+        )
+        if not follow:
+            return
+        with _progress() as bar:
+            task = bar.add_task(run["run_id"], total=trials, note="")
+            while not run["finished"]:
+                time.sleep(1.0)
+                run = _call(http, "GET", f"/runs/{run['run_id']}").json()
+                st = run["states"]
+                bar.update(
+                    task,
+                    completed=st["done"] + st["error"] + st["cancelled"],
+                    note=f"{run['successes']} ok, {st['error']} errors, {st['running']} running",
+                )
+        typer.echo(_call(http, "GET", "/stats", params={"format": "markdown"}).text)
+
+
+@runs_app.command("list")
+def runs_list() -> None:
+    """Every run on the controller, newest first."""
+    with _controller() as http:
+        for r in _call(http, "GET", "/runs").json():
+            st = r["states"]
+            typer.echo(
+                f"{r['run_id']}  {r['policy']:<11} {r['knot']:<8} {r['rope']:<8} p{r['pattern'] or '-'}  "
+                f"{st['done']}/{r['trials']} done, {r['successes']} ok, {st['error']} errors, "
+                f"{st['queued']} queued, {st['running']} running"
+            )
+
+
+@runs_app.command("cancel")
+def runs_cancel(run_id: Annotated[str, typer.Argument(help="e.g. run-0003")]) -> None:
+    """Cancel a run's queued trials (running ones finish)."""
+    with _controller() as http:
+        r = _call(http, "POST", f"/runs/{run_id}/cancel").json()
+        typer.echo(f"{run_id}: {r['just_cancelled']} queued trials cancelled")
+
+
+@app.command()
+def stats() -> None:
+    """The controller's success tables (the paper's Tables II and III, Wilson 95% intervals)."""
+    with _controller() as http:
+        typer.echo(_call(http, "GET", "/stats", params={"format": "markdown"}).text)
+
+
 sim_app = typer.Typer(help="The simulated world on its own (no bus).", no_args_is_help=True)
 app.add_typer(sim_app, name="sim")
 

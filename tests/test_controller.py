@@ -9,8 +9,10 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import pytest
@@ -18,7 +20,7 @@ import pytest
 from knotlab.bus import Bus
 from knotlab.config import load_settings
 
-from conftest import PY, Procs, stack_env, wait_until
+from conftest import PY, Procs, free_port, stack_env, wait_until
 
 SERVICES = {"sim": "knotlab.sim.service", "policy": "knotlab.policy.service", "api": "knotlab.api.service"}
 
@@ -220,3 +222,32 @@ def test_with_a_token_the_api_refuses_requests_without_it(tmp_path) -> None:
         assert run["states"]["queued"] == 1
     finally:
         stack.close()
+
+
+def test_knotlab_runs_start_follows_a_run_and_prints_the_tables(stack: Stack) -> None:
+    knotlab = str(Path(sys.executable).parent / "knotlab")
+    env = {**stack.env, "KNOTLAB_LOG_LEVEL": "warning"}
+
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([knotlab, *args], env=env, capture_output=True, text=True, timeout=180)
+
+    done = cli(
+        "runs", "start", "--policy", "handcrafted", "--pattern", "3", "--trials", "2", "--max-steps", "1"
+    )
+    assert done.returncode == 0, done.stderr
+    assert "queued run-" in done.stdout and "| handcrafted | red-blue |" in done.stdout
+    assert "0.0% (0/2)" in done.stdout  # the run's own cell: handcrafted, overhand pattern 3
+    listed = cli("runs", "list")
+    assert listed.returncode == 0 and "handcrafted" in listed.stdout and "2/2 done" in listed.stdout
+    refused = cli("runs", "start", "--knot", "granny")
+    assert refused.returncode == 2 and "knot" in refused.stderr and "Traceback" not in refused.stderr
+    table = cli("stats")
+    assert table.returncode == 0 and "Table III" in table.stdout
+    nowhere = subprocess.run(
+        [knotlab, "stats"],
+        env={**env, "KNOTLAB_API_PORT": str(free_port())},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert nowhere.returncode == 1 and "no controller" in nowhere.stderr
