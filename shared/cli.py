@@ -505,6 +505,9 @@ def train(
     except TrainingError as exc:
         typer.echo(f"knotlab train: {exc}", err=True)
         raise typer.Exit(2) from None
+    from dataclasses import asdict
+
+    typer.echo(f"knotlab train: {data} -> {out}, settings {json.dumps(asdict(settings))}", err=True)
     with _progress() as bar:
         tasks = {
             "cae": bar.add_task("CAE  (images)", total=cae_epochs, note=""),
