@@ -55,6 +55,16 @@ def sample(rng: np.random.Generator) -> dict:
     return c
 
 
+def perturb(rng: np.random.Generator, base: dict, scale: float) -> dict:
+    """A candidate near ``base``: each parameter moved by a normal step of ``scale`` x its range."""
+    c = {}
+    for name, (lo, hi) in SPACE.items():
+        v = float(np.clip(base[name] + rng.normal(0.0, scale * (hi - lo)), lo, hi))
+        c[name] = int(round(v)) if isinstance(lo, int) else round(v, 4)
+    c["aim"] = bool(base["aim"]) if rng.random() > 0.2 else not base["aim"]
+    return c
+
+
 def run_candidate(job: tuple[int, dict, int, float]) -> dict:
     import contextlib
     import io
@@ -118,11 +128,25 @@ def main() -> None:
     )
     ap.add_argument("--rope-length", type=float, default=1.6)
     ap.add_argument("--out", type=Path, default=Path("data/search/stacked.jsonl"))
+    ap.add_argument(
+        "--around",
+        type=Path,
+        help="sample near the candidates of this JSONL whose right hand grasped the rope (a second phase)",
+    )
+    ap.add_argument("--scale", type=float, default=0.08, help="--around: step as a fraction of each range")
     a = ap.parse_args()
     a.out.parent.mkdir(parents=True, exist_ok=True)
     done = len(a.out.read_text().splitlines()) if a.out.exists() else 0
     rng = np.random.default_rng(a.seed)
-    candidates = [sample(rng) for _ in range(done + a.trials)][done:]  # resume: same draws, skip the done
+    if a.around:
+        seeds = [json.loads(line) for line in a.around.read_text().splitlines()]
+        seeds = [r["params"] for r in seeds if r.get("grasps", 0) > 0 and "params" in r]
+        if not seeds:
+            ap.error(f"--around {a.around}: no candidate there grasped the rope")
+        draws = [perturb(rng, seeds[int(rng.integers(len(seeds)))], a.scale) for _ in range(done + a.trials)]
+    else:
+        draws = [sample(rng) for _ in range(done + a.trials)]
+    candidates = draws[done:]  # resume: the same draws, the done ones skipped
     jobs = [
         (done + k, c, a.scenario_seeds[(done + k) % len(a.scenario_seeds)], a.rope_length)
         for k, c in enumerate(candidates)

@@ -696,6 +696,52 @@ def slip_knot_test(
     )
 
 
+@dataclass(frozen=True)
+class RobustReport:
+    """A knot reading that does not rest on where the open ends happen to lie.
+
+    ``readings`` maps ``"<closure>/trim<k>"`` to the knot read with that closure after ``k`` points
+    were cut off each end; ``knot`` is their common name, or None when they disagree.
+    """
+
+    knot: str | None
+    readings: dict[str, str]
+
+    @property
+    def robust(self) -> bool:
+        return self.knot is not None
+
+    def to_dict(self) -> dict[str, object]:
+        return {"knot": self.knot, "readings": dict(self.readings)}
+
+
+def robust_knot(points: np.ndarray, trim: int = 3, projections: int = 9, seed: int = 0) -> RobustReport:
+    """The knot of an open centreline read under every closure, whole and with ``trim`` points cut
+    off each end; it counts only when all six readings agree.
+
+    Why: an open end lying beside another strand makes the closures disagree, and even agreeing ones
+    can rest on the tip alone (measured: a rope whose end lay across a bight draped over the table
+    edge read trefoil whole with two closures and unknot once one point was cut off; docs/judge.md).
+    A real knot lies away from the tips and reads the same either way. A curve that touches itself
+    in every projection reads ``unreadable``.
+    """
+    pts = _as_curve(points)
+    if len(pts) - 2 * trim < 4:
+        raise TopologyError(f"a curve of {len(pts)} points is too short to trim {trim} from each end")
+    readings: dict[str, str] = {}
+    for k in (0, trim) if trim > 0 else (0,):
+        piece = pts[k : len(pts) - k]
+        for closure in CLOSURES:
+            try:
+                readings[f"{closure}/trim{k}"] = analyse(
+                    piece, projections=projections, seed=seed, closure=closure
+                ).knot
+            except TopologyError:
+                readings[f"{closure}/trim{k}"] = "unreadable"
+    names = set(readings.values())
+    return RobustReport(names.pop() if len(names) == 1 and "unreadable" not in names else None, readings)
+
+
 # ---------------------------------------------------------------------------------------------------
 # Command line
 

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from itertools import permutations
 from math import comb
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +28,7 @@ from knotlab.topology import (
 )
 
 TWO_PI = 2 * np.pi
+FIXTURES = Path(__file__).resolve().parent / "fixtures"  # small curves measured in the sim
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -705,3 +707,21 @@ def test_cli_help() -> None:
     assert done.returncode == 0
     for word in ("--closed", "--projections", "--closure", "tangent"):
         assert word in done.stdout
+
+
+def test_a_knot_reading_that_rests_on_an_open_end_is_not_robust() -> None:
+    """A rope whose end lay across a bight draped over the table edge after the judge's tug (motion
+    search candidate 78, docs/judge.md "Ends"): two closures read trefoil, the third and every
+    reading with 3 points cut off each end read unknot. A real knot reads the same every way."""
+    fooled = np.load(FIXTURES / "end_across_a_bight.npy", allow_pickle=False)
+    assert topology.analyse(fooled).knot == "trefoil"  # what the judge's single reading saw
+    report = topology.robust_knot(fooled, trim=3)
+    assert not report.robust and report.readings["random/trim0"] == "unknot"
+    assert report.readings["sphere/trim3"] == "unknot"
+    from knotlab.sim.rope import prebuilt_curve, resample_chain
+
+    for kind, knot in (("overhand", "trefoil"), ("loop", "unknot"), ("overhand-control", "unknot")):
+        joints = resample_chain(prebuilt_curve(kind).points, 80, 0.015)
+        assert topology.robust_knot(joints, trim=3).knot == knot, kind
+    with pytest.raises(topology.TopologyError, match="too short"):
+        topology.robust_knot(fooled[:8], trim=3)

@@ -5,7 +5,8 @@ robot is switched off, so that no knot can live around a finger; the rope settle
 it is tugged (overhand: its own end links pulled apart; bowknot: its two loops pulled apart, which
 tightens a real bow); it is read again. Never from the script's progress or the phase reached.
 
-- overhand success: the tugged rope's knot determinant is 3 (Alexander polynomial t^2 - t + 1);
+- overhand success: the tugged rope's knot determinant is 3 (Alexander polynomial t^2 - t + 1),
+  under every closure of its open ends and with the tips cut off (``topology.robust_knot``);
 - bowknot success: after the tug the rope is a slip knot (the whole rope unknotted, the piece from
   an end to a loop's apex knotted) with two loops standing clear of the knot core.
 """
@@ -20,7 +21,15 @@ import numpy as np
 
 from knotlab import robot as rb
 from knotlab.messages import Result, TrialSpec
-from knotlab.topology import KnotReport, SlipReport, TopologyError, analyse, slip_knot_test
+from knotlab.topology import (
+    CLOSURES,
+    KnotReport,
+    SlipReport,
+    TopologyError,
+    analyse,
+    robust_knot,
+    slip_knot_test,
+)
 
 from .rope import Rope, tug
 
@@ -39,6 +48,10 @@ class JudgeSettings:
     loop_clear_m: float = 0.03  # a loop stands clear when its apex is this far outside the core
     core_contact_m: float = 0.0125  # rope points closer than this (not neighbours) form the knot core
     projections: int = 9
+    # A knot must read the same under all three closures of the open ends, whole and with this many
+    # points cut off each end (3 points = 4.5 cm of the default rope): a reading that rests on where
+    # a tip lies is no knot (topology.robust_knot; measured: docs/judge.md, "Ends").
+    end_trim_points: int = 3
 
 
 class JudgedWorld(Protocol):
@@ -100,20 +113,24 @@ def find_loops(points: np.ndarray, contact_m: float) -> list[Loop]:
     return loops
 
 
-def _slip(line: np.ndarray, loops: list[Loop], settings: JudgeSettings, seed: int) -> SlipReport:
+def _slip(
+    line: np.ndarray, loops: list[Loop], settings: JudgeSettings, seed: int, closure: str = "sphere"
+) -> SlipReport:
     """The slip-knot test cut at each loop's apex (the rope's middle runs under the box, so the point
     farthest from the line between the ends is no bight); the first apex that shows a slip wins."""
     reports = []
     for lp in sorted(loops, key=lambda lp: -lp.clearance_m):
         if 0 < lp.apex < len(line) - 1:
             reports.append(
-                slip_knot_test(line, apex_index=lp.apex, projections=settings.projections, seed=seed)
+                slip_knot_test(
+                    line, apex_index=lp.apex, projections=settings.projections, seed=seed, closure=closure
+                )
             )
             if reports[-1].is_slip:
                 return reports[-1]
     if reports:
         return reports[0]
-    return slip_knot_test(line, projections=settings.projections, seed=seed)
+    return slip_knot_test(line, projections=settings.projections, seed=seed, closure=closure)
 
 
 def _knot_name(report: KnotReport, slip: bool, loops_clear: int) -> str:
@@ -188,19 +205,35 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
     loops = find_loops(line, settings.core_contact_m)
     after_slip = _slip(line, loops, settings, spec.seed)
     loops_clear = sum(1 for lp in loops if lp.clearance_m >= settings.loop_clear_m)
-
+    robust = robust_knot(
+        line, trim=settings.end_trim_points, projections=settings.projections, seed=spec.seed
+    )
+    # a bow's slip reading must not hang on one closure of the open ends either
+    slip_everywhere = all(
+        (after_slip if c == "sphere" else _slip(line, loops, settings, spec.seed, c)).is_slip
+        for c in CLOSURES
+    )
+    end_artifact = False
     if spec.knot == "overhand":
-        # determinant 3 alone would also pass other knots: name the trefoil by its polynomial
-        success = after.knot == "trefoil"
-        if success:
+        # determinant 3 alone would also pass other knots: name the trefoil by its polynomial, and
+        # only when no closure or trimmed tip reads otherwise
+        end_artifact = after.knot == "trefoil" and robust.knot != "trefoil"
+        success = after.knot == "trefoil" and not end_artifact
+        if end_artifact:
+            readings = ", ".join(f"{k} {v}" for k, v in robust.readings.items())
+            reason = f"the trefoil reading rests on where an end lies ({readings})"
+        elif success:
             reason = "overhand knot held the tug (trefoil, determinant 3)"
         elif before.knot == "trefoil":
             reason = f"knot lost in the tug (trefoil -> {after.knot}, determinant {after.determinant})"
         else:
             reason = f"no overhand knot (determinant {after.determinant})"
     else:
-        success = bool(after_slip.is_slip) and loops_clear >= 2
-        if success:
+        end_artifact = bool(after_slip.is_slip) and not slip_everywhere
+        success = bool(after_slip.is_slip) and slip_everywhere and loops_clear >= 2
+        if end_artifact:
+            reason = "the slip-knot reading rests on one closure of the open ends"
+        elif success:
             reason = "bow held the tug (slip knot with two clear loops)"
         elif before_slip.is_slip and not after_slip.is_slip:
             reason = "bow lost in the tug"
@@ -211,7 +244,9 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
     return Result(
         trial_id=spec.trial_id,
         success=bool(success),
-        knot_found=_knot_name(after, bool(after_slip.is_slip), loops_clear),
+        knot_found="end-artifact"
+        if end_artifact
+        else _knot_name(after, bool(after_slip.is_slip), loops_clear),
         reason=reason,
         sim_time_s=world.sim_time_s,
         invariants={
@@ -222,6 +257,8 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
                 "loops": len(loops),
                 "loops_clear": loops_clear,
                 "cut": after_slip.cut.to_dict(),
+                "robust": robust.to_dict(),
+                "slip_under_every_closure": slip_everywhere,
             },
         },
         tug={
