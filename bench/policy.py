@@ -19,29 +19,21 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import save_file
 
 from knotlab.machine import describe_machine
 from knotlab.messages import Observation
 from knotlab.policy.cae_lstm import CaeLstmPolicy
 from knotlab.policy.cae_lstm_model import CAE, CONFIGS, Scaler, StepLSTM
-from knotlab.policy.cae_lstm_train import CHECKPOINT_FORMAT, TrainSettings, _weights, train_cae, train_lstm
+from knotlab.policy.cae_lstm_train import TrainSettings, save_checkpoint, train_cae, train_lstm
 
 HERE = Path(__file__).resolve().parent
 
 
 def checkpoint(folder: Path, name: str) -> None:
+    """A checkpoint of random weights (speed does not depend on what was learned)."""
     cfg = CONFIGS[name]
-    cae, lstm = CAE(cfg), StepLSTM(cfg)
-    save_file(_weights(cae, lstm), str(folder / "model.safetensors"))
     scaler = Scaler(np.full(cfg.lstm_io, -1.0), np.full(cfg.lstm_io, 1.0))
-    meta = {
-        "format": CHECKPOINT_FORMAT,
-        "model_id": f"bench-{name}",
-        "model": cfg.as_dict(),
-        "scaler": scaler.as_dict(),
-    }
-    (folder / "config.json").write_text(json.dumps(meta))
+    save_checkpoint(folder, cfg, CAE(cfg), StepLSTM(cfg), scaler)
 
 
 def main() -> None:

@@ -12,10 +12,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import pybullet as p
 
 from knotlab import robot as rb
 from knotlab.machine import describe_machine
@@ -24,6 +27,39 @@ from knotlab.sim.physics import PhysicsSettings
 from knotlab.sim.world import World, WorldConfig
 
 HERE = Path(__file__).resolve().parent
+
+
+def engine_profile(world: World, obs, q0: np.ndarray, steps: int) -> dict:
+    """pybullet's own timing log (STATE_LOGGING_PROFILE_TIMINGS) over ``steps`` more control steps:
+    where one stepSimulation() call's time goes, without our Python around it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        stem = str(Path(tmp) / "timings")
+        log = p.startStateLogging(p.STATE_LOGGING_PROFILE_TIMINGS, stem, physicsClientId=world.client)
+        for k in range(steps):
+            q = q0.copy()
+            q[rb.LEFT_ARM.start] += 0.1 * k
+            obs = world.step(Command("bench", obs.step, q))
+        p.stopStateLogging(log, physicsClientId=world.client)
+        events = [e for f in Path(tmp).glob("timings*") for e in json.loads(f.read_text())["traceEvents"]]
+    total: dict[str, float] = {}
+    calls: dict[str, int] = {}
+    begun: dict[str, float] = {}
+    for e in events:  # names carry a running counter: "solveGroup123"
+        if e["ph"] == "B":
+            begun[e["name"]] = e["ts"]
+        elif e["ph"] == "E" and e["name"] in begun:
+            name = re.sub(r"\d+$", "", e["name"])
+            total[name] = total.get(name, 0.0) + (e["ts"] - begun.pop(e["name"])) / 1e3  # us -> ms
+            calls[name] = calls.get(name, 0) + 1
+    step_ms = total["CMD_STEP_FORWARD_SIMULATION"] / calls["CMD_STEP_FORWARD_SIMULATION"]
+    substeps = calls["internalSingleStepSimulation"]
+    return {
+        "stepsimulation_ms": round(step_ms, 3),
+        "engine_only_real_time_factor": round(world.config.physics.time_step_s * 1e3 / step_ms, 2),
+        "solver_ms_per_substep": round(total["solveGroup"] / substeps, 3),
+        "collision_ms_per_substep": round(total["performDiscreteCollisionDetection"] / substeps, 3),
+        "substeps_logged": substeps,
+    }
 
 
 def main() -> None:
@@ -60,6 +96,7 @@ def main() -> None:
         obs = world.step(Command("bench", obs.step, q))
     wall = time.perf_counter() - t0
     sim_s = args.steps / 5.0
+    engine = engine_profile(world, obs, q0, steps=5)
     renders = []
     for _ in range(50):
         t = time.perf_counter()
@@ -80,6 +117,7 @@ def main() -> None:
         "reset_s": round(reset_s, 3),
         "camera_render_ms_p50": round(float(np.median(renders)) * 1e3, 2),
         "judge_s": round(judge_s, 3),
+        "engine": engine,
         "machine": describe_machine(),
         "date": time.strftime("%Y-%m-%d"),
     }
@@ -88,7 +126,9 @@ def main() -> None:
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(
         f"sim: {result['real_time_factor']}x real time ({sim_s:.0f} s sim in {wall:.1f} s), "
-        f"camera {result['camera_render_ms_p50']} ms/frame, judge {result['judge_s']} s, reset {result['reset_s']} s"
+        f"camera {result['camera_render_ms_p50']} ms/frame, judge {result['judge_s']} s, reset {result['reset_s']} s; "
+        f"engine alone {engine['stepsimulation_ms']} ms per 1/240 s step ({engine['engine_only_real_time_factor']}x: "
+        f"per substep solver {engine['solver_ms_per_substep']} ms, collision {engine['collision_ms_per_substep']} ms)"
     )
 
 

@@ -48,6 +48,11 @@ class ServiceDirectory:
             items = [s for s in self._live.values() if kind is None or s.kind == kind]
         return sorted(items, key=lambda s: (s.kind, s.sid))
 
+    def is_live(self, kind: str, sid: str) -> bool:
+        """Whether that service's liveliness token is alive now (cheap: one dict look-up)."""
+        with self._lock:
+            return (kind, sid) in self._live
+
     def wait_for(self, predicate, timeout_s: float) -> bool:
         """Block until ``predicate(list_of_live)`` holds or ``timeout_s`` passes; return whether it held."""
         deadline = time.monotonic() + timeout_s

@@ -47,10 +47,13 @@ def run_trial_over_bus(
         if not started or "error" in started[0]:
             raise TrialError(f"sim {sim_id}: {started[0]['error'] if started else 'no answer to start'}")
         deadline = time.monotonic() + timeout_s
+        next_check = 0.0
         while time.monotonic() < deadline:
-            gone = lost() if lost is not None else None
-            if gone:
-                raise TrialError(f"trial {spec.trial_id}: lost {gone} while it ran")
+            if lost is not None and time.monotonic() >= next_check:
+                next_check = time.monotonic() + 0.2  # a token's loss takes longer than that to arrive
+                gone = lost()
+                if gone:
+                    raise TrialError(f"trial {spec.trial_id}: lost {gone} while it ran")
             sample = result_sub.try_recv()
             if sample is not None:
                 result = bus.decode(sample, Result)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -195,7 +194,8 @@ def test_a_learned_replica_drives_a_sim_over_the_bus(replica_stack, model) -> No
 def test_training_settings_are_the_papers_by_default() -> None:
     s = TrainSettings()
     assert (s.cae_epochs, s.lstm_epochs, s.batch, s.lr, s.keep) == (300, 20000, 24, 1e-3, "success")
-    assert replace(s, config="paper").config == "paper"
+    with pytest.raises(TrainingError, match="keep"):
+        TrainSettings(keep="some")
 
 
 def test_knotlab_train_explains_itself_and_refuses_bad_input_in_one_line(demos, tmp_path) -> None:

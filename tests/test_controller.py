@@ -84,7 +84,7 @@ def test_a_run_started_over_rest_is_spread_over_both_sims_and_tabled(stack: Stac
     assert {r["sim_id"] for r in rows} == sims  # assigned explicitly, not all to one replica
 
     stats = stack.http.get("/stats").json()
-    (row,) = stack.http.get("/stats").json()["table_ii"]["rows"]
+    (row,) = stats["table_ii"]["rows"]
     cell = row["overhand pattern 1"]
     assert (row["policy"], row["rope"], cell["judged"], cell["successes"], cell["errors"]) == (
         "expert",

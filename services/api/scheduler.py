@@ -16,13 +16,12 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 from knotlab.bus import Bus
 from knotlab.directory import ServiceDirectory
 from knotlab.logs import get_logger
-from knotlab.messages import Result, TrialSpec
+from knotlab.messages import TrialSpec
 from knotlab.trial_client import TrialError, run_trial_over_bus
 
 from .store import ResultsStore
@@ -48,14 +47,13 @@ class Scheduler:
         directory: ServiceDirectory,
         trial_timeout_s: float = 900.0,
         poll_s: float = 0.25,
-        run_trial: Callable[..., Result] = run_trial_over_bus,
     ):
         self.store, self.bus, self.directory = store, bus, directory
         self.trial_timeout_s = trial_timeout_s
         self.poll_s = poll_s
-        self._run_trial = run_trial
         self._lock = threading.Lock()
         self._running: dict[str, Assignment] = {}
+        self._capacity: dict[str, int] = {}  # policy id -> trials it takes at once (its info)
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
@@ -89,32 +87,32 @@ class Scheduler:
         replies = list(self.bus.query_json(self.bus.keys.service_info(kind, sid), timeout_s=1.0))
         return replies[0] if replies else None
 
-    def _free_pairs(self) -> tuple[list[str], list[str]]:
-        """Free sim ids, and policy ids with room, least-loaded first.
+    def _free_pairs(self) -> tuple[list[str], dict[str, int]]:
+        """Free sim ids, and the policy replicas with room with their load.
 
         A service's own ``load`` counts as well as what this scheduler gave it: a sim still running
         a trial for someone else (or for a controller that was restarted) is not free."""
         with self._lock:
             busy_sims = {a.sim_id for a in self._running.values()}
-            load: dict[str, int] = {}
+            given: dict[str, int] = {}
             for a in self._running.values():
-                load[a.policy_id] = load.get(a.policy_id, 0) + 1
+                given[a.policy_id] = given.get(a.policy_id, 0) + 1
         sims = []
         for s in self.directory.live("sim"):
             if s.sid not in busy_sims:
                 info = self._info("sim", s.sid)
                 if info is not None and int(info.get("load", 0)) == 0:
                     sims.append(s.sid)
-        policies = []
+        policies: dict[str, int] = {}
         for s in self.directory.live("policy"):
             info = self._info("policy", s.sid)
             if info is None:
                 continue
-            used = max(load.get(s.sid, 0), int(info.get("load", 0)))
-            if used < max(1, int(info.get("capacity", 1))):
-                load[s.sid] = used
-                policies.append(s.sid)
-        return sims, sorted(policies, key=lambda pid: (load.get(pid, 0), pid))
+            self._capacity[s.sid] = max(1, int(info.get("capacity", 1)))
+            used = max(given.get(s.sid, 0), int(info.get("load", 0)))
+            if used < self._capacity[s.sid]:
+                policies[s.sid] = used
+        return sims, policies
 
     # ------------------------------------------------------------------ dispatch
     def _loop(self) -> None:
@@ -127,16 +125,23 @@ class Scheduler:
             self._wake.clear()
 
     def dispatch(self) -> int:
-        """Start as many queued trials as there are free sim workers and policy slots; returns how many."""
+        """Start as many queued trials as there are free sim workers and policy slots; returns how many.
+        The services are asked for their load once per dispatch, not once per trial started."""
+        if self._stop.is_set() or not self.store.queued():
+            return 0
+        sims, policies = self._free_pairs()
         started = 0
-        while not self._stop.is_set() and self.store.queued():
-            sims, policies = self._free_pairs()
-            if not sims or not policies:
+        for sim in sims:
+            if not policies or self._stop.is_set():
                 break
-            spec = self.store.claim(sims[0], policies[0])
+            policy = min(policies, key=lambda pid: (policies[pid], pid))
+            spec = self.store.claim(sim, policy)
             if spec is None:
                 break
-            assignment = Assignment(spec.trial_id, sims[0], policies[0], time.time())
+            policies[policy] += 1
+            if policies[policy] >= self._capacity[policy]:
+                del policies[policy]
+            assignment = Assignment(spec.trial_id, sim, policy, time.time())
             with self._lock:
                 self._running[spec.trial_id] = assignment
             threading.Thread(
@@ -146,15 +151,14 @@ class Scheduler:
         return started
 
     def _lost(self, a: Assignment) -> str | None:
-        live = {(s.kind, s.sid) for s in self.directory.live()}
         for kind, sid in (("sim", a.sim_id), ("policy", a.policy_id)):
-            if (kind, sid) not in live:
+            if not self.directory.is_live(kind, sid):
                 return f"{kind} {sid}"
         return None
 
     def _run(self, spec: TrialSpec, a: Assignment) -> None:
         try:
-            result = self._run_trial(
+            result = run_trial_over_bus(
                 self.bus,
                 spec,
                 a.sim_id,

@@ -73,17 +73,32 @@ TABLE_II_COLUMNS = (("bowknot", None), ("overhand", 1))
 TABLE_III_COLUMNS = (("overhand", 1), ("overhand", 2), ("overhand", 3))
 
 
-def _table(found: list[Cell], columns: tuple[tuple[str, int | None], ...]) -> dict[str, Any]:
+TABLES = (
+    ("table_ii", "Table II: knot (overhand: pattern 1)", TABLE_II_COLUMNS),
+    ("table_iii", "Table III: overhand knot by pattern", TABLE_III_COLUMNS),
+)
+
+
+def _layout(
+    found: list[Cell], columns: tuple[tuple[str, int | None], ...]
+) -> list[tuple[str, str, list[Cell | None]]]:
+    """(policy, rope, the cell of each column or None) for every policy x rope that has a column."""
     by_key = {(c.policy, c.rope, c.knot, c.pattern): c for c in found}
-    rows_keys = sorted({(c.policy, c.rope) for c in found if (c.knot, c.pattern) in columns})
-    rows = []
-    for policy, rope in rows_keys:
-        row = {"policy": policy, "rope": rope}
-        for knot, pattern in columns:
-            cell = by_key.get((policy, rope, knot, pattern))
-            row[_column_name(knot, pattern)] = cell.to_dict() if cell else None
-        rows.append(row)
-    return {"columns": [_column_name(k, p) for k, p in columns], "rows": rows}
+    keys = sorted({(c.policy, c.rope) for c in found if (c.knot, c.pattern) in columns})
+    return [(policy, rope, [by_key.get((policy, rope, *col)) for col in columns]) for policy, rope in keys]
+
+
+def _table(found: list[Cell], columns: tuple[tuple[str, int | None], ...]) -> dict[str, Any]:
+    names = [_column_name(*col) for col in columns]
+    rows = [
+        {
+            "policy": policy,
+            "rope": rope,
+            **{n: c.to_dict() if c else None for n, c in zip(names, got, strict=True)},
+        }
+        for policy, rope, got in _layout(found, columns)
+    ]
+    return {"columns": names, "rows": rows}
 
 
 def _column_name(knot: str, pattern: int | None) -> str:
@@ -95,8 +110,7 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     found = cells(rows)
     return {
         "conditions": [c.to_dict() for c in found],
-        "table_ii": _table(found, TABLE_II_COLUMNS),
-        "table_iii": _table(found, TABLE_III_COLUMNS),
+        **{key: _table(found, columns) for key, _, columns in TABLES},
         "totals": {
             "judged": sum(c.judged for c in found),
             "successes": sum(c.successes for c in found),
@@ -109,26 +123,19 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The two tables and the full condition list as Markdown, for a terminal or a report."""
     found = cells(rows)
-    by_key = {(c.policy, c.rope, c.knot, c.pattern): c for c in found}
     out: list[str] = []
-    for title, columns in (
-        ("Table II: knot (overhand: pattern 1)", TABLE_II_COLUMNS),
-        ("Table III: overhand knot by pattern", TABLE_III_COLUMNS),
-    ):
-        keys = sorted({(c.policy, c.rope) for c in found if (c.knot, c.pattern) in columns})
-        if not keys:
+    for _, title, columns in TABLES:
+        layout = _layout(found, columns)
+        if not layout:
             continue
         out += [
             f"### {title}",
             "",
             "| policy | rope | " + " | ".join(_column_name(*c) for c in columns) + " |",
+            "| --- | --- |" + " --- |" * len(columns),
         ]
-        out.append("| --- | --- |" + " --- |" * len(columns))
-        for policy, rope in keys:
-            texts = [
-                by_key[(policy, rope, *c)].text() if (policy, rope, *c) in by_key else "" for c in columns
-            ]
-            out.append(f"| {policy} | {rope} | " + " | ".join(texts) + " |")
+        for policy, rope, got in layout:
+            out.append(f"| {policy} | {rope} | " + " | ".join(c.text() if c else "" for c in got) + " |")
         out.append("")
     out += [
         "### Every condition",

@@ -22,7 +22,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -166,9 +166,8 @@ class ResultsStore:
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30)
         self._db.row_factory = sqlite3.Row
         self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute(
-            "PRAGMA synchronous=NORMAL"
-        )  # WAL + NORMAL: a power cut may lose the last commit, never corrupt
+        # WAL + NORMAL: a power cut may lose the last commit, never corrupt the file
+        self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.execute("PRAGMA foreign_keys=ON")
         for statement in _SCHEMA.split(";"):
             if statement.strip():
@@ -389,4 +388,4 @@ def _run_summary(row: sqlite3.Row, counts: dict[str, int], won: int) -> dict[str
 
 def _result_record(result: Result) -> dict[str, Any]:
     """The Result without its centreline array (kept small; the episode file has the rope)."""
-    return {k: v for k, v in asdict(result).items() if k != "centreline_m"}
+    return {f.name: getattr(result, f.name) for f in fields(result) if f.name != "centreline_m"}

@@ -13,8 +13,6 @@ import numpy as np
 
 from knotlab.messages import POLICIES, Command, Observation, State, TrialSpec
 
-POLICY_NAMES = POLICIES
-
 
 class PolicyError(ValueError):
     """A policy cannot be built or cannot serve a spec; the message says why."""
@@ -49,7 +47,7 @@ class Policy(ABC):
 
 
 def make_policy(name: str, model_dir: Path | None = None) -> Policy:
-    """Build a policy by name (see :data:`POLICY_NAMES`); ``model_dir`` selects a checkpoint."""
+    """Build a policy by name (see :data:`knotlab.messages.POLICIES`); ``model_dir`` selects a checkpoint."""
     if name == "expert":
         from .expert import ExpertPolicy
 
@@ -62,4 +60,4 @@ def make_policy(name: str, model_dir: Path | None = None) -> Policy:
         from .cae_lstm import CaeLstmPolicy
 
         return CaeLstmPolicy(model_dir)
-    raise PolicyError(f"unknown policy {name!r}; known: {', '.join(POLICY_NAMES)}")
+    raise PolicyError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")

@@ -18,13 +18,14 @@ import numpy as np
 import torch
 
 from knotlab import robot as rb
+from knotlab.config import Settings
 from knotlab.messages import JOINT_DIM, Command, Observation, TrialSpec
 
 from .base import Policy, PolicyError
 from .cae_lstm_model import CAE, ModelConfig, Scaler, StepLSTM, images_to_tensor
 from .cae_lstm_train import CHECKPOINT_FORMAT
 
-DEFAULT_MODEL_DIR = Path("models/default")
+DEFAULT_MODEL_DIR = Settings.model_fields["model_dir"].default  # KNOTLAB_MODEL_DIR's default
 
 
 class CheckpointError(PolicyError):

@@ -197,10 +197,33 @@ def train_lstm(
     return history
 
 
-def _weights(cae: CAE, lstm: StepLSTM) -> dict[str, torch.Tensor]:
+def save_checkpoint(
+    out: Path, cfg: ModelConfig, cae: CAE, lstm: StepLSTM, scaler: Scaler, **extra: Any
+) -> dict:
+    """Write ``model.safetensors`` and ``config.json`` into ``out``; the model id is a hash of the
+    weights. ``extra`` (data, training) goes into config.json beside what loading needs; returns it."""
     state = {f"cae.{k}": v for k, v in cae.state_dict().items()}
     state.update({f"lstm.{k}": v for k, v in lstm.state_dict().items()})
-    return {k: v.detach().contiguous().clone() for k, v in state.items()}
+    weights = {k: v.detach().contiguous().clone() for k, v in state.items()}
+    h = hashlib.sha256()
+    for k in sorted(weights):
+        h.update(k.encode())
+        h.update(weights[k].numpy().tobytes())
+    model_id = f"cae-lstm-{cfg.name}-{h.hexdigest()[:12]}"
+    out.mkdir(parents=True, exist_ok=True)
+    save_file(
+        weights, str(out / "model.safetensors"), metadata={"format": CHECKPOINT_FORMAT, "model_id": model_id}
+    )
+    meta = {
+        "format": CHECKPOINT_FORMAT,
+        "model_id": model_id,
+        "model": cfg.as_dict(),
+        "layout": {"features": cfg.features, "joints": JOINT_DIM, "proximity": 1},
+        "scaler": scaler.as_dict(),
+        **extra,
+    }
+    (out / "config.json").write_text(json.dumps(meta, indent=1))
+    return meta
 
 
 def train(
@@ -236,23 +259,13 @@ def train(
     )
     lstm_s = time.perf_counter() - t1
 
-    weights = _weights(cae, lstm)
-    h = hashlib.sha256()
-    for k in sorted(weights):
-        h.update(k.encode())
-        h.update(weights[k].numpy().tobytes())
-    model_id = f"cae-lstm-{cfg.name}-{h.hexdigest()[:12]}"
-    out.mkdir(parents=True, exist_ok=True)
-    save_file(
-        weights, str(out / "model.safetensors"), metadata={"format": CHECKPOINT_FORMAT, "model_id": model_id}
-    )
-    meta = {
-        "format": CHECKPOINT_FORMAT,
-        "model_id": model_id,
-        "model": cfg.as_dict(),
-        "layout": {"features": cfg.features, "joints": JOINT_DIM, "proximity": 1},
-        "scaler": scaler.as_dict(),
-        "data": {
+    meta = save_checkpoint(
+        out,
+        cfg,
+        cae,
+        lstm,
+        scaler,
+        data={
             "folder": str(data),
             "digest": episodes.digest,
             "episodes": len(episodes.files),
@@ -260,7 +273,7 @@ def train(
             "keep": settings.keep,
             "files": episodes.files,
         },
-        "training": {
+        training={
             **asdict(settings),
             "cae_final_loss": cae_loss[-1],
             "lstm_final_loss": lstm_loss[-1],
@@ -270,9 +283,8 @@ def train(
             "cae_loss": cae_loss,
             "lstm_loss": lstm_loss[:: max(1, len(lstm_loss) // 500)],
         },
-    }
-    (out / "config.json").write_text(json.dumps(meta, indent=1))
-    _plot(out / "training.png", cae_loss, lstm_loss, model_id)
+    )
+    _plot(out / "training.png", cae_loss, lstm_loss, meta["model_id"])
     return meta
 
 

@@ -205,21 +205,24 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
     loops = find_loops(line, settings.core_contact_m)
     after_slip = _slip(line, loops, settings, spec.seed)
     loops_clear = sum(1 for lp in loops if lp.clearance_m >= settings.loop_clear_m)
-    robust = robust_knot(
-        line, trim=settings.end_trim_points, projections=settings.projections, seed=spec.seed
+    # a reading must not rest on where an open end lies: checked only for a knot that would count
+    robust = (
+        robust_knot(line, trim=settings.end_trim_points, projections=settings.projections, seed=spec.seed)
+        if spec.knot == "overhand" and after.knot == "trefoil"
+        else None
     )
-    # a bow's slip reading must not hang on one closure of the open ends either
-    slip_everywhere = all(
-        (after_slip if c == "sphere" else _slip(line, loops, settings, spec.seed, c)).is_slip
-        for c in CLOSURES
+    slip_everywhere = (
+        spec.knot == "bowknot"
+        and after_slip.is_slip
+        and all(_slip(line, loops, settings, spec.seed, c).is_slip for c in CLOSURES if c != "sphere")
     )
     end_artifact = False
     if spec.knot == "overhand":
         # determinant 3 alone would also pass other knots: name the trefoil by its polynomial, and
         # only when no closure or trimmed tip reads otherwise
-        end_artifact = after.knot == "trefoil" and robust.knot != "trefoil"
+        end_artifact = robust is not None and robust.knot != "trefoil"
         success = after.knot == "trefoil" and not end_artifact
-        if end_artifact:
+        if end_artifact and robust is not None:
             readings = ", ".join(f"{k} {v}" for k, v in robust.readings.items())
             reason = f"the trefoil reading rests on where an end lies ({readings})"
         elif success:
@@ -257,7 +260,7 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
                 "loops": len(loops),
                 "loops_clear": loops_clear,
                 "cut": after_slip.cut.to_dict(),
-                "robust": robust.to_dict(),
+                "robust": robust.to_dict() if robust is not None else None,
                 "slip_under_every_closure": slip_everywhere,
             },
         },
