@@ -125,12 +125,14 @@ def stick_friction(rope: Rope, mu_s: float = 0.8, slip_m: float = 0.0015) -> Non
 
 
 VARIANTS: dict[str, tuple[Callable[[RopeParams], RopeParams], Callable[[Rope], None] | None]] = {
-    # the shipped model: bending torque off where strands press together
+    # the shipped model: bending released where strands press together
     "model": (lambda rp: replace(rp, bend_release_on_contact=True), None),
-    # plain elastic bending everywhere
+    # bending everywhere, also where strands press
     "plain": (lambda rp: replace(rp, bend_release_on_contact=False), None),
-    # no bending stiffness at all
-    "limp": (lambda rp: replace(rp, bend_stiffness_nm_per_rad=0.0), None),
+    # no bending stiffness at all (either bending model)
+    "limp": (lambda rp: replace(rp, bend_stiffness_nm_per_rad=0.0, bend_yield_nm=0.0), None),
+    # sessions 1-3: explicit bending torques, 80 links of 15 mm (--links 80)
+    "torque": (lambda rp: replace(rp, bending="torque"), None),
     # the shipped model plus static-friction constraints
     "stick": (lambda rp: replace(rp, bend_release_on_contact=True), stick_friction),
     "plain+stick": (lambda rp: replace(rp, bend_release_on_contact=False), stick_friction),

@@ -585,8 +585,33 @@ def replay(
     raise typer.Exit(replay_command(file, speed=speed, ns=ns))
 
 
+def _import_pybullet_onto_stderr() -> None:
+    """Import pybullet once with its C-level "pybullet build time: ..." line sent to stderr, so a
+    command's stdout holds only what the command prints (JSON, tables). Later imports reuse it."""
+    import ctypes
+    import os
+    import sys
+
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError):
+        return
+    try:
+        os.dup2(2, 1)
+        try:
+            import pybullet  # noqa: F401
+        except ImportError:
+            pass
+        ctypes.CDLL(None).fflush(None)  # the line sits in C's stdout buffer until flushed
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def main() -> None:
     """Console-script entry point."""
+    _import_pybullet_onto_stderr()
     app()
 
 

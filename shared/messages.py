@@ -51,7 +51,7 @@ class TrialSpec:
     seed: int = 0
     randomise: bool = True  # False: the nominal state (what the hand-crafted baseline is tuned on)
     rope_rgb: list[float] | None = None
-    rope_params: dict[str, float] = field(default_factory=dict)
+    rope_params: dict[str, float | str] = field(default_factory=dict)  # RopeParams fields
     clock: str = "lockstep"
     control_hz: float = 5.0
     max_steps: int | None = None

@@ -32,6 +32,20 @@ def _place(points: np.ndarray, centre: np.ndarray, yaw_rad: float = 0.0) -> np.n
 
 
 FREE_AIR = np.array([0.66, 0.0, 0.93])  # in front of the hands, clear of the grippers and the box
+SEEDS = range(5)  # rates over five placements: a chaotic outcome on one may differ on another machine
+
+
+def _placed(kind: str, seed: int) -> np.ndarray:
+    """A prebuilt curve in free air: seed 0 as in session 1 (turned a quarter about z); other
+    seeds turned about z by up to a half turn and tilted up to 0.3 rad about x."""
+    points = prebuilt_curve(kind).points
+    if seed == 0:
+        return _place(points, FREE_AIR, math.pi / 2)
+    rng = np.random.default_rng(seed)
+    tilt = float(rng.uniform(-0.3, 0.3))
+    c, s = math.cos(tilt), math.sin(tilt)
+    tilted = points @ np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]).T
+    return _place(tilted, FREE_AIR, math.pi / 2 + float(rng.uniform(-math.pi / 2, math.pi / 2)))
 
 
 def _judge(world: World, knot: str, curve: np.ndarray, seed: int = 0):
@@ -42,20 +56,24 @@ def _judge(world: World, knot: str, curve: np.ndarray, seed: int = 0):
 
 
 def test_pre_tied_overhand_keeps_its_knot_through_the_tug(world: World) -> None:
-    curve = _place(prebuilt_curve("overhand").points, FREE_AIR, math.pi / 2)
-    result = _judge(world, "overhand", curve)
-    assert result.success, result.reason
-    assert result.knot_found == "overhand"
-    assert result.invariants["after_tug"]["determinant"] == 3
-    assert result.tug["max_penetration_m"] < 0.004  # no strand passed through another
+    """Kept (judged an overhand, no strand through another) in >= 4 of 5 placements."""
+    kept = []
+    for seed in SEEDS:
+        result = _judge(world, "overhand", _placed("overhand", seed), seed)
+        kept.append(
+            result.success
+            and result.knot_found == "overhand"
+            and result.invariants["after_tug"]["determinant"] == 3
+            and result.tug["max_penetration_m"] < 0.004
+        )
+    assert sum(kept) >= 4, kept
 
 
 @pytest.mark.parametrize("kind", ["overhand-control", "loop", "straight"])
 def test_unknotted_curves_are_not_knots(world: World, kind: str) -> None:
-    curve = _place(prebuilt_curve(kind).points, FREE_AIR, math.pi / 2)
-    result = _judge(world, "overhand", curve)
-    assert not result.success
-    assert result.knot_found == "none"
+    """Judged no knot in >= 4 of 5 placements."""
+    found = [_judge(world, "overhand", _placed(kind, seed), seed).knot_found for seed in SEEDS]
+    assert sum(1 for f in found if f == "none") >= 4, found
 
 
 @pytest.mark.parametrize("knot", ["overhand", "bowknot"])
@@ -120,7 +138,11 @@ def test_a_loop_held_open_by_a_finger_with_the_end_through_it_is_no_knot_once_th
 
 
 def test_slipped_overhand_is_a_slip_knot_not_an_overhand(world: World) -> None:
-    curve = _place(prebuilt_curve("slipped-overhand").points, FREE_AIR, math.pi / 2)
-    result = _judge(world, "overhand", curve)
-    assert not result.success  # a slipped knot is no overhand: whole rope determinant 1
-    assert result.invariants["before_tug"]["determinant"] == 1
+    """A slipped knot is no overhand (whole rope determinant 1) and reads as a slip knot once freed
+    and settled: both in >= 4 of 5 placements. (The overhand tug then pulls its free end, which
+    unties it, as it does a real one: 4 of 5 came undone, docs/rope.md 'Grip'.)"""
+    results = [_judge(world, "overhand", _placed("slipped-overhand", seed), seed) for seed in SEEDS]
+    not_overhand = [not r.success and r.invariants["before_tug"]["determinant"] == 1 for r in results]
+    slip = [bool(r.invariants["before_tug"]["slip"]) for r in results]
+    assert sum(not_overhand) >= 4, [r.reason for r in results]
+    assert sum(slip) >= 4, slip

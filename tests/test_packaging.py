@@ -24,6 +24,43 @@ def test_console_script_help(script: str) -> None:
         assert "/svc/" in out.stdout  # each service says which keys it serves
 
 
+def test_the_cli_keeps_pybullets_build_line_off_stdout() -> None:
+    """pybullet prints "pybullet build time: ..." from C when imported; the CLI sends it to stderr so
+    that what a command prints (JSON, tables) is all that is on stdout."""
+    out = subprocess.run(
+        [str(BIN / "knotlab"), "sim", "--help"], capture_output=True, text=True, timeout=60, cwd=REPO
+    )
+    assert out.returncode == 0, out.stderr
+    assert "pybullet build time" not in out.stdout
+    assert "pybullet build time" in out.stderr  # it was imported, and its line went to stderr
+
+
+def test_installing_gives_no_packaging_warning(tmp_path: Path) -> None:
+    """Building the package names every importable folder (no 'absent from the packages' warning)."""
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-w",
+            str(tmp_path),
+            str(REPO),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "absent from the `packages` configuration" not in out.stdout + out.stderr
+    wheel = next(tmp_path.glob("knotlab-*.whl"))
+    import zipfile
+
+    assert "knotlab/api/static/dashboard.html" in zipfile.ZipFile(wheel).namelist()
+
+
 def test_package_dir_mapping_imports_from_the_service_folders() -> None:
     import knotlab.api.app
     import knotlab.sim.service

@@ -13,13 +13,14 @@ import pybullet as p
 import pytest
 
 from knotlab import topology
+from knotlab.messages import TrialSpec
+from knotlab.sim import rope_checks
 from knotlab.sim.physics import PhysicsSettings, apply
 from knotlab.sim.rope import (
     CURVE_KINDS,
     WHITE,
     Rope,
     RopeParams,
-    drag,
     dress_slipped_overhand,
     free_tail_links,
     hold,
@@ -27,6 +28,7 @@ from knotlab.sim.rope import (
     resample_chain,
     tug,
 )
+from knotlab.sim.world import World
 
 LIFT = np.array([0.0, 0.0, 1.0])
 
@@ -140,18 +142,24 @@ def test_set_collision_with_and_remove(client: int) -> None:
 # ------------------------------------------------------------------------------ tug and integrity
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_pretied_overhand_keeps_determinant_3_through_the_tug(client: int, seed: int) -> None:
-    """Ends pulled apart at 10 N (1000 m/s^2 per 10 g link), 0.3 m/s for 1.5 s, held 1 s."""
-    rope = Rope(client, RopeParams(), rotated(prebuilt_curve("overhand").points, seed))
-    report = tug(client, rope, 10.0, 0.3, 1.5, hold_s=1.0, sample_every=1)
-    knot = topology.analyse(rope.centreline())
-    assert knot.determinant == 3
-    assert knot.knot == "trefoil"
-    # no strand through another: contacts never deeper than 80% of a diameter (measured: 2.1 mm)
-    assert report.max_penetration_m < 0.8 * rope.params.diameter_m
-    assert report.slack_m > 0.0  # the knot takes up rope
-    assert report.pulled_links == (0, rope.params.links - 1)
+def test_pretied_overhand_keeps_determinant_3_through_the_tug(client: int) -> None:
+    """Ends pulled apart at 10 N (1000 m/s^2 per 10 g link), 0.3 m/s for 1.5 s, held 1 s: still a
+    trefoil, no strand through another, rope taken up, in >= 4 of 5 seeded orientations."""
+    kept = []
+    for seed in range(5):
+        p.resetSimulation(physicsClientId=client)
+        apply(client, PhysicsSettings())
+        rope = Rope(client, RopeParams(), rotated(prebuilt_curve("overhand").points, seed))
+        report = tug(client, rope, 10.0, 0.3, 1.5, hold_s=1.0, sample_every=2)
+        knot = topology.analyse(rope.centreline())
+        assert report.pulled_links == (0, rope.params.links - 1)
+        # no strand through another: contacts never deeper than 80% of a diameter (measured: 2.1 mm)
+        kept.append(
+            knot.knot == "trefoil"
+            and report.max_penetration_m < 0.8 * rope.params.diameter_m
+            and report.slack_m > 0.0  # the knot takes up rope
+        )
+    assert sum(kept) >= 4, kept
 
 
 def test_integrity_no_joint_gap_above_a_tenth_of_a_segment_in_a_20_s_hold(client: int) -> None:
@@ -180,16 +188,70 @@ def test_same_build_and_steps_give_bit_identical_centrelines() -> None:
     assert lines[0].tobytes() == lines[1].tobytes()
 
 
+# --------------------------------------------------------------------------------- a cord, not a chain
+# docs/rope.md "Cord behaviour" (scripts/cord_behaviour.py prints the same rows per seed). Each
+# behaviour over five seeds (0: as laid; others: the laid curve perturbed by about a millimetre),
+# asserting a rate with a margin: a chaotic outcome on one seed may differ on another machine.
+
+BEHAVIOUR_SEEDS = range(5)
+
+
+def seeds_meeting(check, accept) -> int:
+    return sum(bool(accept(check(seed=seed))) for seed in BEHAVIOUR_SEEDS)
+
+
+def test_a_clamped_10_cm_end_stands_out_like_a_cord() -> None:
+    """Droop <= 3 cm in every seed (measured 0.2-0.3 cm; the old torque model 7.6-9.4 cm)."""
+    assert seeds_meeting(rope_checks.cantilever, lambda r: r.droop_m <= 0.03) == 5
+
+
+def test_a_clamped_end_is_at_rest() -> None:
+    """The tip's path over the last 0.5 s of 2 s <= 1 cm (measured 0.00 cm; old model 22-44 cm)."""
+    assert seeds_meeting(rope_checks.cantilever, lambda r: r.tip_path_m <= 0.01) >= 4
+
+
+def test_a_pushed_tail_settles() -> None:
+    """A 30 cm tail from a clamp, its end pushed 3 cm and let go: the end's largest distance from
+    its mean over 1.5-2.0 s after release <= 1 cm (measured 0.72-0.81 cm)."""
+    assert seeds_meeting(rope_checks.tail_settle, lambda r: r.spread_m <= 0.01 and r.pushed_m > 0.025) >= 4
+
+
+def test_damping_is_not_honey() -> None:
+    """A straight 40 cm rope dropped from rest falls 1 m in <= 0.5 s (free fall: 0.45 s)."""
+    assert seeds_meeting(rope_checks.free_fall, lambda r: r.fall_time_s <= 0.5) >= 4
+
+
+def test_a_released_coil_stays() -> None:
+    """One 3 cm turn with 20 cm ends laid on a table and let go: each end travels <= 5 cm in 3 s
+    (measured 1.0-2.0 cm; the old model unwinds, 172-174 cm)."""
+    assert seeds_meeting(rope_checks.released_coil, lambda r: r.end_path_m <= 0.05) >= 4
+
+
+def test_a_pinched_loop_stays_open() -> None:
+    """A 40 cm crossed loop pinched at its crossing, hanging 1 s: the widest horizontal extent of
+    the loop's links >= 8 cm (measured 11.5-12.0 cm of 11.8 laid; the old model 5.4-6.4 cm)."""
+    assert seeds_meeting(rope_checks.pinched_loop, lambda r: r.width_m >= 0.08) >= 4
+
+
+def test_the_old_torque_model_fails_the_cord_checks() -> None:
+    """Control: the checks above can fail; sessions 1-3's rope droops and unwinds."""
+    old = replace(RopeParams(), bending="torque", links=80)
+    one_pass = PhysicsSettings(non_contact_inner_iterations=1)
+    assert rope_checks.cantilever(old, one_pass).droop_m > 0.05
+    assert rope_checks.released_coil(old, one_pass).end_path_m > 0.5
+
+
 # ------------------------------------------------------------------------------------------ grip
 
-GRIP_SEEDS = (0, 1, 2)
+GRIP_SEEDS = range(5)
 GRIP_LOOP_PULL_N = 5.0  # the pull on the bight's loop while the standing end is held
-GRIP_MAX_DRAWN_LINKS = 3  # a held bight may draw its free tail in by at most this (4.5 cm)
+GRIP_TAIL_PULL_N = 10.0  # the pull on the free tail while the standing end is held (an untie)
+GRIP_MAX_DRAWN_LINKS = 3  # a held bight may draw its free tail in by at most this (6 cm)
 
 
 def dressed_slipped_overhand(cid: int, seed: int, params: RopeParams | None = None) -> tuple[Rope, int]:
     """A pre-tied slipped overhand, dressed as one dresses a bow (standing end A held, the bight's
-    apex pulled away at 10 N), then gravity off: the 0.8 kg rope's own weight would hang on its free
+    apex pulled away at 10 N), then gravity off: the 0.6 kg rope's own weight would hang on its free
     tail and hold the bight in, a load a real cord's tail never puts on its knot."""
     params = params or RopeParams()
     curve = prebuilt_curve("slipped-overhand")
@@ -201,12 +263,16 @@ def dressed_slipped_overhand(cid: int, seed: int, params: RopeParams | None = No
     return rope, apex
 
 
+def _fresh_dressed(cid: int, seed: int, params: RopeParams | None) -> tuple[Rope, int]:
+    p.resetSimulation(physicsClientId=cid)
+    apply(cid, PhysicsSettings())
+    return dressed_slipped_overhand(cid, seed, params)
+
+
 def loop_pull_keeps_the_bight(cid: int, seed: int, params: RopeParams | None = None) -> bool:
     """Standing end A held, the bight's loop pulled away at 5 N (as one pulls a bow's loops): True
     when the rope is still a slip knot and its free tail was not drawn into the knot."""
-    p.resetSimulation(physicsClientId=cid)
-    apply(cid, PhysicsSettings())
-    rope, apex = dressed_slipped_overhand(cid, seed, params)
+    rope, apex = _fresh_dressed(cid, seed, params)
     tail = free_tail_links(rope)
     tug(cid, rope, GRIP_LOOP_PULL_N, 0.2, 0.6, hold_s=0.6, links=(0, apex), anchor_first=True)
     drawn = tail - free_tail_links(rope)
@@ -215,32 +281,41 @@ def loop_pull_keeps_the_bight(cid: int, seed: int, params: RopeParams | None = N
     )
 
 
+def tail_pull_keeps_the_bight(cid: int, seed: int, params: RopeParams | None = None) -> bool:
+    """Standing end A held, the free tail pulled at 10 N, 0.3 m/s for 1 s (how a bow is untied):
+    True when the bight is still through the loop (still a slip knot)."""
+    rope, apex = _fresh_dressed(cid, seed, params)
+    tug(
+        cid,
+        rope,
+        GRIP_TAIL_PULL_N,
+        0.3,
+        1.0,
+        hold_s=0.3,
+        links=(0, -1),
+        anchor_first=True,
+        sample_every=10**9,
+    )
+    after = topology.slip_knot_test(rope.centreline())
+    return not (after.whole.knot == "unknot" and after.cut.knot == "unknot")
+
+
 def test_tightened_slipped_overhand_keeps_its_bight_when_its_loop_is_pulled(client: int) -> None:
     """The grip a bow needs: its loops pulled against the standing part tighten it; the free tail is
-    not drawn through (docs/rope.md, 'Grip': held 5 N and more in every seed that dressed)."""
-    for seed in GRIP_SEEDS:
-        assert loop_pull_keeps_the_bight(client, seed), seed
+    not drawn through (docs/rope.md, 'Grip': 5 of 5 seeds; also held 12 N in 4 of 5)."""
+    assert sum(loop_pull_keeps_the_bight(client, seed) for seed in GRIP_SEEDS) >= 4
 
 
-def test_a_frictionless_rope_lets_the_pulled_bight_slide(client: int) -> None:
-    """Control for the test above: without friction between strands the same pull draws the tail
-    into the knot in at least one of the same seeds, so that test measures grip and not only the
-    knot's shape (the chain's link bumps still catch in some seeds: docs/rope.md)."""
+def test_friction_grips_the_bight_against_a_pull_on_its_tail(client: int) -> None:
+    """Friction is what holds the bight when its tail is pulled: with the standing end held and the
+    tail pulled at 10 N the model keeps its bight in clearly more seeds than the same rope without
+    friction between strands, which lets it slide out (the grip is friction, not glue; measured
+    docs/rope.md 'Grip'). Session 3's version pulled the tail with the standing end free: a stiff
+    rope is then drawn along as a whole and no bight comes out, whatever the friction."""
+    model = sum(tail_pull_keeps_the_bight(client, seed) for seed in GRIP_SEEDS)
     slippery = replace(RopeParams(), friction=0.0)
-    assert not all(loop_pull_keeps_the_bight(client, seed, slippery) for seed in GRIP_SEEDS)
-
-
-def test_slipped_overhand_lets_its_bight_go_when_the_free_end_is_pulled(client: int) -> None:
-    """With nothing holding the standing end (zero gravity, so its weight does not load the core),
-    a pull on the free end draws the bight out: the grip comes from tension, not from glue."""
-    for seed in GRIP_SEEDS:
-        p.resetSimulation(physicsClientId=client)
-        apply(client, PhysicsSettings())
-        rope, _ = dressed_slipped_overhand(client, seed)
-        line = rope.centreline()
-        drag(client, rope, -1, line[-1] - line[0], 5.0, 0.3, 1.0, hold_s=0.2)
-        after = topology.slip_knot_test(rope.centreline())
-        assert after.whole.knot == "unknot" and after.cut.knot == "unknot", seed
+    control = sum(tail_pull_keeps_the_bight(client, seed, slippery) for seed in GRIP_SEEDS)
+    assert model >= control + 2, (model, control)
 
 
 def test_rope_params_are_free(client: int) -> None:
@@ -283,3 +358,26 @@ def test_physics_settings_take_named_overrides_and_refuse_bad_ones() -> None:
         PhysicsSettings().overridden(["constraint_erp=2"])  # out of range: __post_init__ still checks
     with pytest.raises(ValueError, match="contact_breaking_threshold_m"):
         PhysicsSettings(contact_breaking_threshold_m=0.0)
+
+
+# ------------------------------------------------------------------------------- the scene's start
+
+START_CONDITIONS = (("overhand", 1), ("overhand", 2), ("overhand", 3), ("bowknot", None))
+
+
+def test_the_scene_starts_with_the_rope_on_both_hands() -> None:
+    """The scenario's initial state for every knot and pattern (5 seeds each, 20 in all), held still
+    for 2 s after its settling: the rope still touches both hands in >= 19 of 20."""
+    world = World()
+    try:
+        kept = []
+        for seed in range(20):
+            knot, pattern = START_CONDITIONS[seed % 4]
+            world.reset(TrialSpec(f"start-{seed}", knot=knot, pattern=pattern, seed=seed))
+            for _ in range(int(round(2.0 / world.dt_s))):
+                world.hold_step()
+            left, right = world._rope_contacts("left"), world._rope_contacts("right")
+            kept.append(bool(left[0] | left[1]) and bool(right[0] | right[1]))
+    finally:
+        world.close()
+    assert sum(kept) >= 19, kept

@@ -109,6 +109,10 @@ def test_bad_specs_are_refused_with_the_field_named(world: World) -> None:
         world.reset(TrialSpec("bad", knot="bowknot", pattern=1))
     with pytest.raises(ValueError, match="rope_params"):
         world.reset(TrialSpec("bad", rope_params={"stiffnes": 1.0}))
+    with pytest.raises(ValueError, match="friction"):
+        world.reset(TrialSpec("bad", rope_params={"friction": "lots"}))
+    with pytest.raises(ValueError, match="bending"):
+        world.reset(TrialSpec("bad", rope_params={"bending": "elastic"}))
 
 
 def test_safety_layer_clips_limits_and_limits_the_jump(world: World) -> None:
@@ -192,6 +196,9 @@ def test_a_long_rope_starts_with_its_tails_on_the_table_not_inside_it(world: Wor
     # a tail longer than the drop from the hand lies on the table top, running outward
     spec = TrialSpec("long", knot="overhand", pattern=1, rope_params={"length_m": 1.6}, randomise=False)
     world.reset(spec, settle=False)
+    # the same cord, longer: the link length stays and the rope gets the links it needs
+    assert world.rope.params.links == 80
+    assert world.rope.spacing_m == pytest.approx(0.02)
     pts = world.rope.link_positions()
     top = world.config.scene.table_top_z_m
     assert pts[:, 2].min() > top, "a rope link was laid inside the table"

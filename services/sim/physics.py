@@ -40,6 +40,11 @@ class PhysicsSettings:
     # a segment in a 5 s hold (seeds 2, 0, 5); 0.3: 10.0, 9.9, 9.1%. 0.5 (8.0-8.4%) changed the rope
     # elsewhere: it slid off a hand holding still, a bow's bight stuck (tests). docs/rope.md.
     constraint_erp: float = 0.3
+    # Extra solver passes over the non-contact constraints (the rope's joints and bending hinges,
+    # grasps) inside each iteration: Bullet's 1 leaves a hanging 30 cm tail ringing for seconds on
+    # the chain's solver compliance (3 cm at 2 s after a 3 cm push); 4 settles it under 1 cm and a
+    # clamped 10 cm end droops 0.2 cm instead of 0.9 (docs/rope.md, "Settling").
+    non_contact_inner_iterations: int = 2
     # Contacts are kept (and solved, as speculative ones) while two shapes are closer than this.
     # Bullet's 0.02 m: 0.005 ran the full scene 1.78x real time instead of 1.55x but a dressed
     # bow core then let its loop's tail in, and 0.01 gained nothing and kept a bight from coming out
@@ -56,6 +61,10 @@ class PhysicsSettings:
         if not self.contact_breaking_threshold_m > 0.0:
             raise ValueError(
                 f"contact_breaking_threshold_m must be > 0, got {self.contact_breaking_threshold_m}"
+            )
+        if self.non_contact_inner_iterations < 1:
+            raise ValueError(
+                f"non_contact_inner_iterations must be >= 1, got {self.non_contact_inner_iterations}"
             )
         if self.solver_iterations < 1:
             raise ValueError(f"solver_iterations must be >= 1, got {self.solver_iterations}")
@@ -97,6 +106,7 @@ def apply(client_id: int, settings: PhysicsSettings) -> None:
         fixedTimeStep=settings.time_step_s,
         numSubSteps=settings.substeps,
         numSolverIterations=settings.solver_iterations,
+        numNonContactInnerIterations=settings.non_contact_inner_iterations,
         deterministicOverlappingPairs=int(settings.deterministic_overlapping_pairs),
         enableConeFriction=int(settings.cone_friction),
         erp=settings.constraint_erp,

@@ -1,4 +1,4 @@
-"""The rope: a chain of capsules joined by point-to-point constraints, with bending stiffness.
+"""The rope: a chain of capsules joined by point-to-point constraints, stiff in bending like a cord.
 
 One pybullet multibody per capsule (a single multibody with spherical joints, and pybullet's soft
 bodies, were measured to fail for knots: see docs/rope.md). Neighbouring capsules are joined at their
@@ -6,9 +6,18 @@ end points by force-limited `JOINT_POINT2POINT` constraints and do not collide w
 other pair collides. Each capsule's straight part is as long as the link spacing, so the rounded
 ends overlap at the joints and no gap opens when the rope bends.
 
-Bending stiffness is a torque `k * (z_i x z_{i+1})` between neighbouring links, computed in numpy
-once per `stepSimulation()` call by `Rope.before_step()`, and switched off at joints whose links
-press on another strand of the same rope (free loops stay stiff, a knot core can close).
+Bending (`RopeParams.bending`):
+- "solver" (the default): a second constraint per joint, `JOINT_FIXED`, whose force cap
+  (`bend_yield_nm`) makes it a rigid-plastic hinge solved by the constraint solver at every
+  substep: below the cap the joint holds its rest bend (implicitly, so stiff and at rest instead of
+  an explicit spring past its stability limit), above it the joint yields. Where a joint has been
+  bent more than `bend_set_rad` past its rest, the rest follows (a plastic set: a turn laid or
+  bent into the rope stays a turn, as a cord's set). The rest starts as the laid shape.
+- "torque" (sessions 1-3, kept for comparison): a torque `k * (z_i x z_{i+1})` between neighbours,
+  computed in numpy once per `stepSimulation()` call, limp and swinging (docs/rope.md).
+Either way `Rope.before_step()`, called before every `stepSimulation()`, keeps the bending up to
+date, and a joint whose links press on another strand of the same rope bends freely
+(`bend_release_on_contact`: free loops stay stiff, a knot core can close on what passes through it).
 
 Also here: `prebuilt_curve()` (centrelines for tests and the judge's controls), `tug()` (the
 measured pull test: the rope's own links pulled apart by force-limited constraints), and the grip
@@ -30,6 +39,8 @@ RED: RGBA = (0.85, 0.12, 0.10, 1.0)
 BLUE: RGBA = (0.10, 0.25, 0.85, 1.0)
 WHITE: RGBA = (0.92, 0.92, 0.90, 1.0)
 
+BENDING_MODELS = ("solver", "torque")
+
 
 @dataclass(frozen=True)
 class RopeParams:
@@ -41,23 +52,41 @@ class RopeParams:
 
     length_m: float = 1.2
     diameter_m: float = 0.005
-    # 80 links of 15 mm (3 diameters): a knot core tight enough to grip a bight in about half the
-    # measured seeds (60 links: fewer), at 3x real time for the rope alone (100 links: 2.3x).
-    links: int = 80
+    # 60 links of 20 mm (4 diameters): with solver bending the chain's solver compliance grows
+    # with its length; 60 links settle with 2 inner solver passes where 80 needed 4 (a clamped
+    # end crept down to 8 cm with 2) at half the cost (docs/rope.md, "Cord behaviour").
+    links: int = 60
     # 10 g links: the force per link mass must stay under ~1000 m/s^2 at a ~1 ms step, or a tugged
     # strand pulls through another (6 g links lost the overhand at 10 N in 1 of 3 seeds). The rope
-    # is much heavier than a real 5 mm cord: 0.8 kg, 7.8 N.
+    # is much heavier than a real 5 mm cord: 0.6 kg, 5.9 N.
     mass_per_link_kg: float = 0.01
     friction: float = 0.8  # rope on rope and on fingers (pybullet combines the two bodies' values)
     rolling_friction: float = 0.0
     spinning_friction: float = 0.0
     linear_damping: float = 0.04
     angular_damping: float = 0.04
-    # Per joint; EI = k * spacing = 4.8e-4 N m^2, as the notes' k = 0.02 at 24 mm links that kept
-    # loops open for threading (a pinched loop stays 36-50 mm open; with no stiffness, ~30 mm).
+    # How bending is computed: "solver" (rigid-plastic hinges in the constraint solver) or
+    # "torque" (the explicit spring of sessions 1-3, which could not be made stiff: docs/rope.md).
+    bending: str = "solver"
+    # Solver bending: the largest moment (N m) a joint's bending constraint applies before it
+    # yields. A 10 cm end clamped level loads its first joint with ~0.025-0.036 N m (20 / 15 mm
+    # links): 0.05 holds it out (0.1-0.2 cm droop, the solver's own softness); 0.02 drooped 4 cm and
+    # swung (15 mm links). The bending length (EI / weight)^(1/3) of a real 5 mm cord is 10-15 cm.
+    bend_yield_nm: float = 0.05
+    # Solver bending: a joint bent more than this past its rest takes a set (the rest follows, so
+    # at most this much springs back when the load goes). Small, because the set is what damps the
+    # chain's ringing: 0.1 rad left a pushed 30 cm tail swinging 1.7 cm at 2 s, 0.01 settles it to
+    # 0.5 cm; below the solver's own compliance under load (0.002-0.005) a clamped end creeps down.
+    bend_set_rad: float = 0.01
+    # Solver bending: the rest starts as the laid shape (a laid coil stays: 0.8-2 cm of end travel
+    # in 3 s, against 11 cm with a straight rest); False: straight.
+    bend_rest_laid: bool = True
+    # Torque bending only: per joint; EI = k * spacing = 4.8e-4 N m^2 (a 10 cm end droops 9.4 cm).
     bend_stiffness_nm_per_rad: float = 0.032
-    # No bending torque at a joint whose links press on another strand of the rope: free loops
-    # stay stiff, a knot core can close on what passes through it (docs/rope.md, "Grip").
+    # No bending resistance at a joint whose links press on another strand of the rope: free loops
+    # stay stiff, a knot core can close on what passes through it (docs/rope.md, "Grip"). With
+    # solver bending such a joint keeps the bend it has when the contact ends (it yielded at zero
+    # moment), so a closed core stays closed.
     bend_release_on_contact: bool = True
     # Strength of the joints between neighbouring capsules (N): far above any tug, so the rope does
     # not stretch; finite, so a solver blow-up cannot fling links to infinity.
@@ -78,9 +107,13 @@ class RopeParams:
             "linear_damping",
             "angular_damping",
             "bend_stiffness_nm_per_rad",
+            "bend_yield_nm",
+            "bend_set_rad",
         ):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.bending not in BENDING_MODELS:
+            raise ValueError(f"bending must be one of {BENDING_MODELS}, got {self.bending!r}")
         for name in ("rgba_first_half", "rgba_second_half"):
             rgba = getattr(self, name)
             if len(rgba) != 4 or not all(0.0 <= c <= 1.0 for c in rgba):
@@ -178,6 +211,45 @@ def _z_axes(quats: np.ndarray) -> np.ndarray:
     )
 
 
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products a * b of (n, 4) quaternions (x, y, z, w)."""
+    ax, ay, az, aw = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    return np.stack(
+        (
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ),
+        axis=1,
+    )
+
+
+def _quat_conj(q: np.ndarray) -> np.ndarray:
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def _quat_angle_rad(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation angle between (n, 4) unit quaternions a and b (rad, in [0, pi])."""
+    dot = np.abs(np.einsum("ij,ij->i", a, b))
+    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+
+def _quat_toward(a: np.ndarray, b: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+    """Slerp from a toward b by `fraction` (rows of (n, 4) unit quaternions, the short way)."""
+    dot = np.einsum("ij,ij->i", a, b)
+    b = np.where(dot[:, None] < 0.0, -b, b)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin = np.sin(theta)
+    small = sin < 1e-6
+    wa = np.where(small, 1.0 - fraction, np.sin((1.0 - fraction) * theta) / np.where(small, 1.0, sin))
+    wb = np.where(small, fraction, np.sin(fraction * theta) / np.where(small, 1.0, sin))
+    out = wa[:, None] * a + wb[:, None] * b
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
 # ---------------------------------------------------------------------------------------------- rope
 
 
@@ -239,23 +311,46 @@ class Rope:
                 physicsClientId=cid,
             )
             self.body_ids.append(body)
-        self.constraint_ids: list[int] = []
-        for i in range(params.links - 1):
+        def neighbours(i: int, joint_type: int, max_force: float, child_orn: Sequence[float]) -> int:
+            """A constraint from link i's end to link i + 1's start (frames as pybullet takes them)."""
             c = p.createConstraint(
                 self.body_ids[i],
                 -1,
                 self.body_ids[i + 1],
                 -1,
-                p.JOINT_POINT2POINT,
+                joint_type,
                 [0.0, 0.0, 0.0],
                 [0.0, 0.0, self._half_m],
                 [0.0, 0.0, -self._half_m],
+                parentFrameOrientation=[0.0, 0.0, 0.0, 1.0],
+                childFrameOrientation=list(child_orn),
                 physicsClientId=cid,
             )
-            p.changeConstraint(c, maxForce=params.joint_max_force_n, physicsClientId=cid)
-            self.constraint_ids.append(c)
+            p.changeConstraint(c, maxForce=max_force, physicsClientId=cid)
+            return c
+
+        self.constraint_ids: list[int] = []
+        for i in range(params.links - 1):
+            self.constraint_ids.append(
+                neighbours(i, p.JOINT_POINT2POINT, params.joint_max_force_n, (0.0, 0.0, 0.0, 1.0))
+            )
             # Neighbours overlap at their rounded ends by design: their contact would fight the joint.
             p.setCollisionFilterPair(self.body_ids[i], self.body_ids[i + 1], -1, -1, 0, physicsClientId=cid)
+        # Solver bending: one capped JOINT_FIXED per joint. pybullet holds parent * parent_frame =
+        # child * child_frame, so with an identity parent frame the child frame q_{i+1}^-1 q_i is
+        # the joint's rest bend (the laid one, or straight). The cap binds the angular rows (N m)
+        # and the linear ones (N, negligible beside the point-to-point joint's 500 N).
+        self.bend_ids: list[int] = []
+        self._rest = np.tile([0.0, 0.0, 0.0, 1.0], (max(params.links - 1, 0), 1))
+        self._released = np.zeros(params.links - 1, dtype=bool)
+        if params.bending == "solver":
+            if params.bend_rest_laid:
+                quat = self._quats()
+                self._rest = _quat_mul(_quat_conj(quat[1:]), quat[:-1])
+            self.bend_ids = [
+                neighbours(i, p.JOINT_FIXED, params.bend_yield_nm, self._rest[i].tolist())
+                for i in range(params.links - 1)
+            ]
         self._ids_set = frozenset(self.body_ids)
         # body id -> link index (-1: not this rope), for vectorised contact look-ups
         self._link_of_body = np.full(max(self.body_ids) + 1, -1, dtype=np.int64)
@@ -343,20 +438,67 @@ class Rope:
         return touch
 
     def before_step(self) -> None:
-        """Apply this step's bending torques; call before every `stepSimulation()`.
+        """Bring this step's bending up to date; call before every `stepSimulation()`.
 
-        pybullet clears external torques after each `stepSimulation()` call; within one call they
-        act on every substep. Torque on link i from joint i: k * (z_i x z_{i+1}), and the opposite
-        on link i + 1, which turns neighbouring axes back into line. With
-        `bend_release_on_contact`, a joint whose links press on another strand gets no torque:
-        a free loop keeps its stiffness, a knot core can close on what passes through it.
+        Solver bending: joints whose links press on another strand lose their cap (they bend
+        freely) and take their current bend as rest when the contact ends; a joint bent more than
+        `bend_set_rad` past its rest takes a set (the rest follows to within `bend_set_rad`).
+        Torque bending: applies k * (z_i x z_{i+1}) on link i and the opposite on link i + 1
+        (pybullet clears external torques after each call; within one call they act on every
+        substep), none at joints pressed on another strand.
         """
+        if self.params.bending == "solver":
+            self._update_solver_bending()
+        else:
+            self._apply_bending_torques()
+
+    def _quats(self) -> np.ndarray:
+        cid = self.client_id
+        return np.array([p.getBasePositionAndOrientation(b, physicsClientId=cid)[1] for b in self.body_ids])
+
+    def bend_from_rest_rad(self) -> np.ndarray:
+        """(links - 1,) angle (rad) by which each joint is bent away from its rest (solver bending;
+        for torque bending the rest is straight)."""
+        quat = self._quats()
+        return _quat_angle_rad(_quat_mul(_quat_conj(quat[1:]), quat[:-1]), self._rest)
+
+    def _update_solver_bending(self) -> None:
+        prm, cid = self.params, self.client_id
+        if not self.bend_ids:
+            return
+        quat = self._quats()
+        rel = _quat_mul(_quat_conj(quat[1:]), quat[:-1])  # the child frame with no error now
+        if prm.bend_release_on_contact:
+            touch = self.touching_links()
+            released = touch[:-1] | touch[1:]
+        else:
+            released = self._released
+        freed = released & ~self._released
+        gripped = self._released & ~released
+        target = self._rest.copy()
+        target[gripped] = rel[gripped]  # it yielded at zero moment: it keeps the bend it has
+        dev = _quat_angle_rad(rel, self._rest)
+        over = ~released & ~gripped & (dev > prm.bend_set_rad)
+        if over.any():
+            target[over] = _quat_toward(self._rest[over], rel[over], 1.0 - prm.bend_set_rad / dev[over])
+        for j in np.flatnonzero(freed):
+            p.changeConstraint(self.bend_ids[j], maxForce=0.0, physicsClientId=cid)
+        for j in np.flatnonzero(gripped | over):
+            p.changeConstraint(
+                self.bend_ids[j],
+                jointChildFrameOrientation=target[j].tolist(),
+                maxForce=prm.bend_yield_nm,
+                physicsClientId=cid,
+            )
+        self._rest = target
+        self._released = released
+
+    def _apply_bending_torques(self) -> None:
         k = self.params.bend_stiffness_nm_per_rad
         if k <= 0.0:
             return
         cid = self.client_id
-        quat = np.array([p.getBasePositionAndOrientation(b, physicsClientId=cid)[1] for b in self.body_ids])
-        z = _z_axes(quat)
+        z = _z_axes(self._quats())
         tj = k * np.cross(z[:-1], z[1:])  # torque of joint j on link j (and minus on link j + 1)
         if self.params.bend_release_on_contact:
             touch = self.touching_links()
@@ -379,11 +521,12 @@ class Rope:
     def remove(self) -> None:
         """Remove the rope's constraints and bodies from the client."""
         cid = self.client_id
-        for c in self.constraint_ids:
+        for c in self.constraint_ids + self.bend_ids:
             p.removeConstraint(c, physicsClientId=cid)
         for b in self.body_ids:
             p.removeBody(b, physicsClientId=cid)
         self.constraint_ids = []
+        self.bend_ids = []
         self.body_ids = []
         self._ids_set = frozenset()
 

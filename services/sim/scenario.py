@@ -132,6 +132,9 @@ _ROPE_FIELDS = {
     "linear_damping",
     "angular_damping",
     "bend_stiffness_nm_per_rad",
+    "bend_yield_nm",
+    "bend_set_rad",
+    "bending",  # "solver" or "torque" (a name, not a number: compares the two models)
 }
 
 
@@ -146,9 +149,19 @@ def rope_params(spec: TrialSpec, variation: Variation) -> RopeParams:
         "linear_damping": base.linear_damping,
         "angular_damping": base.angular_damping,
     }
-    values.update({k: float(v) for k, v in spec.rope_params.items()})
+    for k, v in spec.rope_params.items():
+        if k == "bending":
+            values[k] = str(v)
+            continue
+        try:
+            values[k] = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"rope_params: {k} takes a number, got {v!r}") from None
     if "links" in values:
         values["links"] = int(values["links"])
+    elif "length_m" in values:
+        # a longer or shorter rope of the same cord: the link length (and so its physics) stays
+        values["links"] = max(3, round(float(values["length_m"]) / base.spacing_m))
     values["friction"] *= variation.friction_scale
     values["linear_damping"] *= variation.damping_scale
     values["angular_damping"] *= variation.damping_scale
@@ -284,7 +297,9 @@ def initial_rope_polyline(
     box_mid_s = 0.5 * (s[i_l] + s[i_r])
     start_s = box_mid_s - 0.5 * params.length_m - variation.hang_shift_m
     start_s = float(np.clip(start_s, 0.0, s[-1] - params.length_m))
-    keep = (s >= start_s) & (s <= start_s + params.length_m + 0.08)  # chords cut corners: spare length
+    # chords cut corners (a 20 mm chord round the ~1 cm wrap loses several mm a turn): spare length,
+    # the far end beyond the rope is cut off by the Rope
+    keep = (s >= start_s) & (s <= start_s + params.length_m + 0.25)
     out = dense[keep]
     if polyline_length_m(out) < params.length_m:
         raise ValueError("initial rope path is shorter than the rope; the scene geometry is inconsistent")
