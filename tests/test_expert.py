@@ -70,6 +70,9 @@ def overhand_run(world):
     return rec, result
 
 
+# Slow (40 s a trial on the session-4 rope) and, until a motion knots, three more full trials that
+# show what pattern 1 already shows: run them with `pytest -m slow` (issue 11 brings them back).
+@pytest.mark.slow
 @pytest.mark.parametrize(("knot", "pattern"), [("overhand", 2), ("overhand", 3), ("bowknot", None)])
 @pytest.mark.xfail(strict=True, reason=NOT_YET)
 def test_expert_ties_the_knot(world, knot, pattern):
