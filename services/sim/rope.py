@@ -311,6 +311,7 @@ class Rope:
                 physicsClientId=cid,
             )
             self.body_ids.append(body)
+
         def neighbours(i: int, joint_type: int, max_force: float, child_orn: Sequence[float]) -> int:
             """A constraint from link i's end to link i + 1's start (frames as pybullet takes them)."""
             c = p.createConstraint(
