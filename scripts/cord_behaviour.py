@@ -90,37 +90,39 @@ def pictures(out: Path) -> None:
 
     out.mkdir(parents=True, exist_ok=True)
     models = [("old (torque bending)", model("old", [], [])), ("new (solver bending)", model("new", [], []))]
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), sharey=True)
-    for ax, (label, (rope, physics)) in zip(axes, models, strict=True):
-        r = rc.cantilever(rope, physics, 0)
-        for line, style, name in ((r.line_before, "--", "laid"), (r.line_after, "-", "after 2 s")):
-            ax.plot(100 * line[:, 0], 100 * (line[:, 2] - 1.0), style, marker=".", ms=3, label=name)
-        ax.axvspan(0, 100 * 6 * rope.spacing_m, color="0.85", label="clamped (6 links)")
-        ax.set_title(f"{label}: droop {100 * r.droop_m:.1f} cm")
-        ax.set_xlabel("x (cm)")
-        ax.set_aspect("equal")
-        ax.legend(fontsize=7, loc="lower left")
-    axes[0].set_ylabel("z - 1 m (cm)")
-    fig.suptitle("A 10 cm free end clamped level (rope_checks.cantilever, seed 0)")
-    fig.tight_layout()
-    fig.savefig(out / "rope_cantilever.png", dpi=110)
-    plt.close(fig)
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4.2), sharey=True)
-    for ax, (label, (rope, physics)) in zip(axes, models, strict=True):
-        r = rc.pinched_loop(rope, physics, 0)
-        for line, style, name in ((r.line_before, "--", "laid"), (r.line_after, "-", "after 1 s")):
-            ax.plot(100 * line[:, 0], 100 * (line[:, 2] - 1.0), style, marker=".", ms=3, label=name)
+    def side_views(name: str, check, height_in: float, after: str, title: str, annotate) -> None:
+        fig, axes = plt.subplots(1, 2, figsize=(9, height_in), sharey=True)
+        for ax, (label, (rope, physics)) in zip(axes, models, strict=True):
+            r = check(rope, physics, 0)
+            for line, style, moment in ((r.line_before, "--", "laid"), (r.line_after, "-", after)):
+                ax.plot(100 * line[:, 0], 100 * (line[:, 2] - 1.0), style, marker=".", ms=3, label=moment)
+            ax.set_title(f"{label}: {annotate(ax, rope, r)}")
+            ax.set_xlabel("x (cm)")
+            ax.set_aspect("equal")
+            ax.legend(fontsize=7)
+        axes[0].set_ylabel("z - 1 m (cm)")
+        fig.suptitle(title)
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+
+    def clamped(ax, rope, r) -> str:
+        ax.axvspan(0, 100 * 6 * rope.spacing_m, color="0.85", label="clamped (6 links)")
+        return f"droop {100 * r.droop_m:.1f} cm"
+
+    def pinch(ax, rope, r) -> str:
         ax.plot([0], [0], "kx", ms=10, label="pinch")
-        ax.set_title(f"{label}: widest {100 * r.width_m:.1f} cm")
-        ax.set_xlabel("x (cm)")
-        ax.set_aspect("equal")
-        ax.legend(fontsize=7, loc="lower right")
-    axes[0].set_ylabel("z - 1 m (cm)")
-    fig.suptitle("A 40 cm crossed loop pinched at its crossing (rope_checks.pinched_loop, seed 0)")
-    fig.tight_layout()
-    fig.savefig(out / "rope_pinched_loop.png", dpi=110)
-    plt.close(fig)
+        return f"widest {100 * r.width_m:.1f} cm"
+
+    side_views(
+        "rope_cantilever.png", rc.cantilever, 3.2, "after 2 s",
+        "A 10 cm free end clamped level (rope_checks.cantilever, seed 0)", clamped,
+    )  # fmt: skip
+    side_views(
+        "rope_pinched_loop.png", rc.pinched_loop, 4.2, "after 1 s",
+        "A 40 cm crossed loop pinched at its crossing (rope_checks.pinched_loop, seed 0)", pinch,
+    )  # fmt: skip
     print(f"wrote {out / 'rope_cantilever.png'} and {out / 'rope_pinched_loop.png'}")
 
 

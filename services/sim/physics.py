@@ -40,10 +40,11 @@ class PhysicsSettings:
     # a segment in a 5 s hold (seeds 2, 0, 5); 0.3: 10.0, 9.9, 9.1%. 0.5 (8.0-8.4%) changed the rope
     # elsewhere: it slid off a hand holding still, a bow's bight stuck (tests). docs/rope.md.
     constraint_erp: float = 0.3
-    # Extra solver passes over the non-contact constraints (the rope's joints and bending hinges,
-    # grasps) inside each iteration: Bullet's 1 leaves a hanging 30 cm tail ringing for seconds on
-    # the chain's solver compliance (3 cm at 2 s after a 3 cm push); 4 settles it under 1 cm and a
-    # clamped 10 cm end droops 0.2 cm instead of 0.9 (docs/rope.md, "Settling").
+    # Passes over the non-contact constraints (the rope's joints and bending hinges, grasps) in
+    # each solver iteration: with Bullet's 1 the 60-link rope's solver compliance under a steady
+    # load exceeds its plastic set and a clamped 10 cm end creeps down 7.7 cm; 2 holds it at
+    # 0.1-0.2 cm and settles a pushed 30 cm tail to 0.5 cm (docs/rope.md, "How the settings were
+    # chosen"); each pass costs solver time (docs/benchmarks.md).
     non_contact_inner_iterations: int = 2
     # Contacts are kept (and solved, as speculative ones) while two shapes are closer than this.
     # Bullet's 0.02 m: 0.005 ran the full scene 1.78x real time instead of 1.55x but a dressed

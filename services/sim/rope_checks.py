@@ -21,7 +21,7 @@ import numpy as np
 import pybullet as p
 
 from .physics import PhysicsSettings, apply
-from .rope import Rope, RopeParams, polyline_length_m
+from .rope import Rope, RopeParams, drag, polyline_length_m
 
 
 def _client(physics: PhysicsSettings) -> int:
@@ -155,19 +155,9 @@ def tail_settle(
         for _ in range(_steps(physics, 0.5)):
             _step(rope)
         end0 = rope.centreline()[-1]
-        local = [0.0, 0.0, rope.spacing_m / 2]
-        c = p.createConstraint(
-            rope.body_ids[-1], -1, -1, -1, p.JOINT_POINT2POINT, [0, 0, 0], local, end0.tolist(),
-            physicsClientId=cid,
-        )  # fmt: skip
-        push_steps = _steps(physics, 0.3)
-        side = np.array([0.0, 1.0, 0.0])
-        for k in range(push_steps + _steps(physics, 0.2)):
-            target = end0 + side * push_m * min(1.0, (k + 1) / push_steps)
-            p.changeConstraint(c, target.tolist(), maxForce=2.0, physicsClientId=cid)
-            _step(rope)
+        # the rope's own one-link pull: the end grabbed at its tip, moved sideways, held, let go
+        drag(cid, rope, -1, (0.0, 1.0, 0.0), 2.0, push_m / 0.3, 0.3, hold_s=0.2, step=lambda: _step(rope))
         pushed = float(np.linalg.norm(rope.centreline()[-1] - end0))
-        p.removeConstraint(c, physicsClientId=cid)
         ends = []
         for k in range(_steps(physics, window_s[1])):
             _step(rope)
