@@ -59,7 +59,8 @@ class Recording:
 
 
 def snapshots(args: argparse.Namespace) -> None:
-    """One nominal expert trial, with the camera and an overview saved when each phase begins."""
+    """One expert trial (nominal, or ``--snap-seed``), with the camera, an overview and a close-up of
+    the left hand saved when each phase begins, and the rope after the judge's tug at the end."""
     from pathlib import Path
 
     from PIL import Image
@@ -69,29 +70,53 @@ def snapshots(args: argparse.Namespace) -> None:
     out = Path(args.snapshots)
     out.mkdir(parents=True, exist_ok=True)
     world, policy = World(), ExpertPolicy()
+    seeded = args.snap_seed is not None
     spec = TrialSpec(
-        "snap", knot=args.knot, pattern=args.pattern if args.knot == "overhand" else None, randomise=False
+        "snap",
+        knot=args.knot,
+        pattern=args.pattern if args.knot == "overhand" else None,
+        seed=args.snap_seed if seeded else 0,
+        randomise=seeded,
     )
     obs = world.reset(spec)
     policy.reset(spec)
     tiles = []
+
+    def close_up() -> Image.Image:
+        tcp = rb.fk("left", obs.joints[rb.arm_slice("left")], "tcp")[:3, 3]
+        target = (float(tcp[0]), float(tcp[1]) - 0.02, float(tcp[2]) - 0.06)
+        return Image.fromarray(
+            world.overview_image(240, 240, yaw_deg=0, pitch_deg=-15, distance_m=0.32, target=target)
+        )
+
     while True:
         policy.observe_state(world.privileged_state())
         cmd: Command = policy.act(obs)
         if cmd.phase or cmd.done:
             cam = Image.fromarray(obs.image).resize((240, 240), Image.NEAREST)
             ov = Image.fromarray(world.overview_image(320, 240))
-            tiles.append((cmd.phase or "end", cam, ov))
+            tiles.append((cmd.phase or "end", cam, ov.crop((40, 0, 280, 240)), close_up()))
         if cmd.done:
             break
         obs = world.step(cmd)
-    sheet = Image.new("RGB", (240 * len(tiles), 480), "white")
-    for i, (_, cam, ov) in enumerate(tiles):
+    result = world.judge()
+    judged = Image.fromarray(world.overview_image(320, 240, yaw_deg=0, pitch_deg=-20, distance_m=0.7))
+    tiles.append(
+        (
+            "judged",
+            Image.new("RGB", (240, 240), "white"),
+            judged.crop((40, 0, 280, 240)),
+            Image.new("RGB", (240, 240), "white"),
+        )
+    )
+    sheet = Image.new("RGB", (240 * len(tiles), 720), "white")
+    for i, (_, cam, ov, near) in enumerate(tiles):
         sheet.paste(cam, (240 * i, 0))
-        sheet.paste(ov.crop((40, 0, 280, 240)), (240 * i, 240))
+        sheet.paste(ov, (240 * i, 240))
+        sheet.paste(near, (240 * i, 480))
     name = out / f"motions_{args.knot}.png"
     sheet.save(name)
-    print(f"saved={name} phases={[t[0] for t in tiles]}")
+    print(f"saved={name} phases={[t[0] for t in tiles]} judge={result.knot_found} success={result.success}")
 
 
 def main() -> None:
@@ -104,6 +129,9 @@ def main() -> None:
     ap.add_argument("--nominal", action="store_true", help="the nominal state (randomise=False), one trial")
     ap.add_argument(
         "--snapshots", metavar="DIR", help="save camera + overview at each phase's start as DIR/motions_*.png"
+    )
+    ap.add_argument(
+        "--snap-seed", type=int, default=None, help="with --snapshots: this seed (default: nominal)"
     )
     args = ap.parse_args()
     if args.snapshots:

@@ -113,6 +113,27 @@ def test_bad_specs_are_refused_with_the_field_named(world: World) -> None:
         world.reset(TrialSpec("bad", rope_params={"friction": "lots"}))
     with pytest.raises(ValueError, match="bending"):
         world.reset(TrialSpec("bad", rope_params={"bending": "elastic"}))
+    # the overhand's crossed start lays the end in the left gap: a rope longer than its path is refused
+    with pytest.raises(ValueError, match="rope_params"):
+        world.reset(TrialSpec("bad", knot="overhand", rope_params={"length_m": 3.0}))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_overhand_starts_crossed_the_right_holding_the_left_with_the_end(world: World, seed: int) -> None:
+    """The crossed start after settling: the right holds the rope, the left has the handed-over end
+    between its pads (one of its last three links), short of the left turn (docs/world.md)."""
+    world.reset(TrialSpec(f"cross-{seed}", knot="overhand", pattern=1, seed=seed))
+    left, right = world.privileged_state().grasped_link
+    n = len(world.rope.body_ids)
+    assert n - 4 < left <= n - 1, (left, n)
+    assert 0 <= right < n - 10, (right, n)
+    # the end lies along the left fingers between the turn (<= 14 mm + the rope's radius) and the tips
+    q = world._servo
+    T = rb.fk("left", q[rb.arm_slice("left")], "tcp")
+    g = rb.GRIPPER
+    palm = T[:3, 3] - T[:3, 2] * (g.finger_length_m - 0.5 * g.pad_length_m)
+    along = float((world.rope.centreline()[-1] - palm) @ T[:3, 2])
+    assert 0.017 < along < g.finger_length_m, along
 
 
 def test_safety_layer_clips_limits_and_limits_the_jump(world: World) -> None:
@@ -120,8 +141,9 @@ def test_safety_layer_clips_limits_and_limits_the_jump(world: World) -> None:
     wild = obs.joints.copy()
     wild[0] += 3.0  # far more than 180 deg/s allows in one 0.2 s step
     wild[rb.LEFT_GRIPPER] = 0.5  # beyond the stroke
+    before = world.target.copy()  # the jump is limited from the last target (the joints lag it a little)
     world.step(Command("safe", obs.step, wild))
-    assert abs(world.target[0] - obs.joints[0]) <= rb.JOINT_MAX_SPEED[0] * 0.2 + 1e-6
+    assert abs(world.target[0] - before[0]) <= rb.JOINT_MAX_SPEED[0] * 0.2 + 1e-6
     assert world.target[rb.LEFT_GRIPPER] <= rb.GRIPPER.max_opening_m
     names = [e.name for e in world.drain_events()]
     assert "target_jump_limited" in names
@@ -193,11 +215,13 @@ def test_any_colour_and_physical_parameters_can_be_given(world: World) -> None:
 
 
 def test_a_long_rope_starts_with_its_tails_on_the_table_not_inside_it(world: World) -> None:
-    # a tail longer than the drop from the hand lies on the table top, running outward
-    spec = TrialSpec("long", knot="overhand", pattern=1, rope_params={"length_m": 1.6}, randomise=False)
+    # a tail longer than the drop from the hand lies on the table top, running outward (the
+    # bowknot's start: both tails hang; the overhand's right tail is laid over to the left hand)
+    # (2 m: the hands start 0.32 m above the table, so a 1.6 m rope's tails just reach it)
+    spec = TrialSpec("long", knot="bowknot", rope_params={"length_m": 2.0}, randomise=False)
     world.reset(spec, settle=False)
     # the same cord, longer: the link length stays and the rope gets the links it needs
-    assert world.rope.params.links == 80
+    assert world.rope.params.links == 100
     assert world.rope.spacing_m == pytest.approx(0.02)
     pts = world.rope.link_positions()
     top = world.config.scene.table_top_z_m

@@ -1,5 +1,10 @@
-"""The privileged expert: the Ian-knot programme of :mod:`.motions`, with its grasp points read from
-the rope's true link positions and the right hand's creep in action 2 closed on the proximity sensor.
+"""The privileged expert: the programmes of :mod:`.motions` adapted to the privileged rope state.
+
+Overhand (the crossed start, docs/motions.md "Session 5"): the left closes on the end lying in its
+finger gap, and if the state says it holds nothing it opens and closes again (at most
+``GRASP_RETRIES`` times); then it withdraws from its turn. Bowknot: the Ian-knot programme with its
+grasp points read from the rope's true link positions and the right hand's creep in action 2 closed
+on the proximity sensor (it ties nothing yet).
 
 It knows the world only through Observations and the privileged State (never ``knotlab.sim``).
 Safety: no target is sent that brings the two grippers' envelopes closer than
@@ -20,6 +25,7 @@ from . import motions as mo
 from .base import Policy
 
 RIGHT_TAIL_LINKS = 14  # the last links of the rope hang from the right hand as its tail
+GRASP_RETRIES = 2  # the overhand's close on the handed-over end is tried again this often
 LYING_BELOW_RIGHT_TCP_M = 0.10  # action 1 grabs the right tail this far below the right hand
 
 
@@ -42,6 +48,14 @@ class ExpertPolicy(Policy):
         self.log: list[str] = []
         self.held_back = 0
         self.min_clearance_m = float("inf")
+        self.creep_m = 0.0
+        self.done = False
+        self.retries = 0
+        if spec.knot == "overhand":
+            segs = mo.overhand_other_side_segments() if self.other_side else mo.overhand_segments()
+            # after the close and its hold: the grasp check (and retries) before the withdrawal
+            self.plan = [*segs[:3], self._check_left_grasp, *segs[3:]]
+            return
         # the programme: Segments, or callables that build segments from the state when reached
         self.plan: list[mo.Segment | Callable[[], list[mo.Segment]]] = [
             mo.Segment("initial", mo.START["left"], mo.START["right"], mo.HOOK_M, mo.HOOK_M, 2, "hold"),
@@ -53,8 +67,6 @@ class ExpertPolicy(Policy):
             self._plan_right_close,
             lambda: mo.pull_apart_segments(self.player.left, self.player.right),  # type: ignore[union-attr]
         ]
-        self.creep_m = 0.0
-        self.done = False
 
     def observe_state(self, state: State) -> None:
         self.state = state
@@ -63,6 +75,20 @@ class ExpertPolicy(Policy):
     def _rope(self) -> np.ndarray:
         assert self.state is not None, "the expert needs the privileged state"
         return np.asarray(self.state.rope_points_m, dtype=float)
+
+    def _check_left_grasp(self) -> list[mo.Segment]:
+        """The overhand's close made no grasp (the state's grasped link is -1): open, close again."""
+        assert self.state is not None and self.player is not None
+        if self.state.grasped_link[0] >= 0 or self.retries >= GRASP_RETRIES:
+            self.log.append(f"left holds link {self.state.grasped_link[0]} after {self.retries} retries")
+            return []
+        self.retries += 1
+        left, right = self.player.left, self.player.right
+        return [
+            mo.Segment("action1", left, right, mo.HOOK_M + 0.003, mo.HOOK_M, 1, "left_reopen"),
+            mo.Segment("action1", left, right, mo.CLOSED_M, mo.HOOK_M, 3, "left_close_again"),
+            self._check_left_grasp,  # type: ignore[list-item]
+        ]
 
     def _plan_left_grab(self) -> list[mo.Segment]:
         pts = self._rope()

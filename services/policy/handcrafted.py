@@ -1,8 +1,10 @@
 """The hand-crafted baseline (the paper's): the expert's key postures as FIXED joint targets.
 
-One programme per knot and overhand pattern, built once from the grasp points the expert finds in
-the nominal state (``motions.NOMINAL_GRABS``), played open loop: no state, no proximity feedback
-(action 2 advances a fixed distance). Deterministic: the same spec gives the same commands.
+One programme per knot and overhand pattern, built once and played open loop: no state, no
+proximity feedback. The overhand is :func:`motions.overhand_segments` without the expert's grasp
+check and retries; the bowknot is the Ian-knot programme from the grasp points the expert finds in
+the nominal state (``motions.NOMINAL_GRABS``), action 2 advancing a fixed distance.
+Deterministic: the same spec gives the same commands.
 """
 
 from __future__ import annotations
@@ -36,6 +38,11 @@ def program(knot: str, pattern: int | None) -> tuple[tuple[str, np.ndarray], ...
             while player.busy:
                 out.append((seg.phase, player.next_q()))
 
+    if knot == "overhand":
+        play(mo.overhand_segments())
+        for _, q in out:
+            q.setflags(write=False)
+        return tuple(out)
     play([mo.Segment("initial", mo.START["left"], mo.START["right"], mo.HOOK_M, mo.HOOK_M, 2, "hold")])
     play(mo.cross_segments())
     play(mo.left_grab_segments(np.array(grabs.lying_m), player.right))

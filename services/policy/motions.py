@@ -18,9 +18,9 @@ from knotlab import robot as rb
 
 PHASES = ("initial", "action1", "action2", "action3")
 
-#: the hands' starting pose (the scenario's: work pose, fingers pitched 30 deg up as hooks)
-START_PITCH_RAD = math.radians(30.0)
-START_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.22
+#: the hands' starting pose (the scenario's: work pose, fingers pitched 75 deg up as hooks)
+START_PITCH_RAD = math.radians(75.0)
+START_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.32
 #: never let the two grippers' envelopes come closer than this (m)
 SAFETY_CLEARANCE_M = 0.03
 
@@ -148,7 +148,60 @@ class SegmentPlayer:
         return self.q.copy()
 
 
-# ------------------------------------------------------------------ the Ian-knot programme
+# ------------------------------------------------------------------ the overhand programme (session 5)
+#: action 2's knotting move: the left tips its fingers this far down (past the ~-60 deg at which a
+#: set turn starts to slide) and rises a little, so its turn slides off the fingertips over the
+#: end it holds; the box holds the turn's other side back (docs/motions.md, "Session 5")
+WITHDRAW_PITCH_RAD = math.radians(-80.0)
+WITHDRAW_RISE_M = 0.02
+WITHDRAW_STEPS = 8
+#: action 3: where each hand moves after the withdrawal (m, from where it is), in this many steps
+ACTION3_LEFT_MOVE_M = (0.0, 0.0, 0.0)
+ACTION3_RIGHT_MOVE_M = (0.0, 0.0, 0.0)
+ACTION3_STEPS = 2
+
+
+def overhand_segments(left: HandPose | None = None, right: HandPose | None = None) -> list[Segment]:
+    """The overhand from the crossed start (the right hand holds the rope, its tail laid along the
+    left finger gap; it keeps holding throughout): action 1, the left closes on that end; action 2, the left withdraws from its turn (fingers down, hand up), which
+    slides the turn off the fingertips over that end; action 3, both hands hold still, the knot
+    hanging from the left hand, until the judge lets go and tugs."""
+    left = left or START["left"]
+    right = right or START["right"]
+    out = left.moved(dz=WITHDRAW_RISE_M, pitch_rad=WITHDRAW_PITCH_RAD)
+    return [
+        Segment("initial", left, right, HOOK_M, CLOSED_M, 2, "hold"),
+        Segment("action1", left, right, CLOSED_M, CLOSED_M, 1, "left_close"),
+        Segment("action1", left, right, CLOSED_M, CLOSED_M, 4, "left_hold"),
+        Segment("action2", out, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, "left_withdraw"),
+        Segment(
+            "action3",
+            out.moved(*ACTION3_LEFT_MOVE_M),
+            right.moved(*ACTION3_RIGHT_MOVE_M),
+            CLOSED_M,
+            CLOSED_M,
+            ACTION3_STEPS,
+            "apart",
+        ),
+    ]
+
+
+def overhand_other_side_segments() -> list[Segment]:
+    """The negative control of the overhand: the left closes on the end as the programme does, then
+    pushes its fingers up and forward instead of withdrawing, so its turn stays on the fingers and
+    the end never passes through it."""
+    left, right = START["left"], START["right"]
+    push = left.moved(dx=0.03, dz=0.04, pitch_rad=math.radians(80.0))
+    return [
+        Segment("initial", left, right, HOOK_M, CLOSED_M, 2, "hold"),
+        Segment("action1", left, right, CLOSED_M, CLOSED_M, 1, "left_close"),
+        Segment("action1", left, right, CLOSED_M, CLOSED_M, 4, "left_hold"),
+        Segment("action2", push, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, "left_push_other_side"),
+        Segment("action3", push, right, CLOSED_M, CLOSED_M, 2, "hold"),
+    ]
+
+
+# ------------------------------------------------------------------ the Ian-knot programme (bowknot)
 #: fingers pitched up this much while they grab: steeper than the 38 deg at which the rope's turn
 #: slides toward the palm, so the turn lies at the finger base whatever the pattern (within reach)
 GRAB_PITCH_RAD = math.radians(40.0)
@@ -156,7 +209,7 @@ GRAB_PITCH_RAD = math.radians(40.0)
 SHED_PITCH_RAD = math.radians(-50.0)
 OPEN_M = 0.034  # open to take a rope in: wide enough for a 5 mm rope, below the 36 mm release
 CLOSED_M = 0.0  # commanded closed; the hand stops at the rope
-HOOK_M = 0.02  # the scenario's nearly-closed hook opening
+HOOK_M = 0.005  # the scenario's nearly-closed hook opening (the rope's diameter)
 RELEASE_M = 0.06
 APPROACH_BACK_M = 0.07  # a grab starts this far behind the rope along the approach axis
 PROXIMITY_STEP_M = 0.006  # action 2 creeps forward this much per control step until the sensor sees the rope

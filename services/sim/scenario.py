@@ -1,13 +1,18 @@
 """Scenarios: the scene's fixed geometry, what a seed varies, and the paper's initial rope state.
 
 Initial state (paper, section III-A): the rope twisted symmetrically and hung on the fingers of
-both hands. Here the rope's middle runs under the box on the table, each side rises to one hand,
-drapes over both fingers of that gripper (fingers pointing forward, side by side) and its end
-hangs down outside the hand, swung forward by the twist. The overhand patterns set how the rope
-hooks on the LEFT gripper's fingers: 1 across them near the finger base, 2 diagonally from the
-base, 3 across them near the fingertips. A bowknot has one initial state, and its rope hangs on
-the fingers differently from every overhand pattern (looser, with longer tails and the opposite
-twist), so that the camera tells the two apart (paper, experiment 1).
+both hands. Here the rope's middle runs under the box on the table, each side rises to one hand and
+is wound once round both fingers of that gripper (fingers pointing forward and steeply up, side by
+side). The overhand patterns set where the turn lies on the LEFT gripper's fingers: 1 across them
+near the finger base, 2 diagonally from the base, 3 across them near the fingertips.
+
+The overhand starts with the ropes crossed (docs/motions.md, "Session 5"): the right tail is laid
+from the right turn over to the left hand and down the left fingers' gap, its end short of the left
+turn, as a person hands the robot the rope; the left tail hangs from the left turn. The left turn is
+wound so that the move of the motions (the turn slid off the fingertips over that end) ties an
+overhand knot: wound the other way the same move leaves the rope unknotted (measured on the laid
+geometry, docs/motions.md). A bowknot has one initial state, both tails hanging and the opposite
+twist, so that the camera tells the two knots apart (paper, experiment 1).
 
 The ranges of :class:`Randomisation` are fixed here, before any policy is tuned, and written in
 docs/world.md; they are never narrowed to make a number.
@@ -17,14 +22,14 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from knotlab import robot as rb
 from knotlab.messages import TrialSpec
 
-from .rope import BLUE, RED, WHITE, RopeParams, polyline_length_m
+from .rope import BLUE, RED, WHITE, RopeParams, polyline_length_m, resample_chain
 from .sensors import Lighting
 
 
@@ -43,21 +48,34 @@ class SceneGeometry:
     box_friction: float = 0.9
     # grippers nearly closed at the start, the rope wound once round both fingers of each hand
     # (the Ian knot's loops): a full turn grips by friction (capstan), a rope merely laid over the
-    # fingers slid off them within 3 s in 11 of 12 seeds
-    initial_opening_m: float = 0.02
+    # fingers slid off them within 3 s in 11 of 12 seeds (session 1's limp rope). 5 mm, the rope's
+    # diameter: the overhand's handed-over end rests between the left pads (at 7 mm it slid 14 mm
+    # down the gap into the turn while the state settled, 4 of 4 seeds)
+    initial_opening_m: float = 0.005
     wrap_turns: float = 1.0
-    wrap_advance_m: float = 0.008  # along the fingers per turn: the turn lies beside itself
-    hook_diagonal_advance_m: float = 0.022  # pattern 2: the turn runs diagonally across the fingers
-    # fingers point forward and this much upward at the start, so the hung rope rests on them like
-    # on a hook instead of sliding off their tips (friction 0.8 holds it anywhere along them below ~38 deg)
-    hook_pitch_rad: float = math.radians(30.0)
-    # hands this high above the table at the start: low enough that the tails outweigh the rope
-    # rising from the box, so the rope stays on the fingers
-    initial_tcp_height_m: float = 0.22
-    # where the rope crosses the left gripper's fingers, from the palm face along the fingers (m)
-    hook_base_m: float = 0.010
+    wrap_advance_m: float = 0.006  # along the fingers per turn: the turn lies beside itself
+    hook_diagonal_advance_m: float = 0.014  # pattern 2: the turn runs diagonally across the fingers
+    # fingers point forward and this much upward at the start, like hooks: at 75 deg the wrists are
+    # well clear of the table and a turn stays on the fingers (session 4's leads); pitched down
+    # past ~-60 deg the turn slides off the tips, which is the motions' knotting move
+    hook_pitch_rad: float = math.radians(75.0)
+    # hands this high above the table at the start (0.22 left the wrists 1-4 cm above the table)
+    initial_tcp_height_m: float = 0.32
+    # where the rope crosses the left gripper's fingers, from the palm face along the fingers (m):
+    # the base turn ends 14 mm out, short of the handed-over end at 22 mm (pads: 10-45 mm)
+    hook_base_m: float = 0.008
     hook_tip_m: float = 0.038
     hook_mid_m: float = 0.024
+    # the overhand's crossed start: the right tail over to the left hand, along its finger gap to
+    # this far from the palm face (short of the left turn, inside the pads), arched this much above
+    # the straight line between the hands; the rope is the nominal 1.6 m stretch centred on the box
+    # up to the right turn, then the laid tail (its length follows from the path)
+    handover_depth_m: float = 0.022
+    handover_arc_m: float = 0.06
+    handover_base_length_m: float = 1.6
+    # the left turn of the overhand wound the other way round the fingers (mirrored in the gripper's
+    # up axis): with it the turn slid over the handed-over end is a trefoil, without it an unknot
+    overhand_left_turn_mirrored: bool = True
     # the twist: the hanging ends swing forward by this angle from vertical (rad)
     twist_rad: float = math.radians(25.0)
     bow_twist_rad: float = math.radians(-25.0)
@@ -213,9 +231,13 @@ def _wrap(
     turns: float,
     opening_m: float,
     radius_m: float,
+    mirrored: bool = False,
 ) -> np.ndarray:
     """The rope wound round both fingers of a hand: (n, 3) points from the inner side, over the top
-    and outward first, ``turns`` times round, ``advance_m`` further along the fingers per turn."""
+    and outward first, ``turns`` times round, ``advance_m`` further along the fingers per turn.
+
+    ``mirrored``: the same turn reflected in the gripper's up axis (under the fingers first), which
+    winds it the other way round (the other chirality of the turn)."""
     tcp, approach, finger_axis, up = _finger_frame(side, q)
     if up[2] < 0:  # the gripper's x axis is mirrored between the hands: 'top' is whichever side faces up
         up = -up
@@ -228,10 +250,11 @@ def _wrap(
     theta = np.linspace(math.pi, math.pi - 2 * math.pi * turns, max(8, int(64 * turns)))
     progress = (math.pi - theta) / (2 * math.pi)
     centre = palm_face + approach * along_m
+    sign = -1.0 if mirrored else 1.0
     return (
         centre[None]
         + np.outer(np.cos(theta), outward) * half_out
-        + np.outer(np.sin(theta), up) * half_up
+        + np.outer(sign * np.sin(theta), up) * half_up
         + np.outer(progress * advance_m, approach)
     )
 
@@ -260,7 +283,8 @@ def initial_rope_polyline(
             3: (g.hook_tip_m, g.wrap_advance_m),
         }[spec.pattern or 1]
     twist = g.bow_twist_rad if bow else g.twist_rad
-    left_wrap = _wrap("left", q, left_along, left_advance, g.wrap_turns, g.initial_opening_m, r)
+    mirrored = not bow and g.overhand_left_turn_mirrored
+    left_wrap = _wrap("left", q, left_along, left_advance, g.wrap_turns, g.initial_opening_m, r, mirrored)
     right_wrap = _wrap("right", q, g.hook_mid_m, g.wrap_advance_m, g.wrap_turns, g.initial_opening_m, r)
     bx = g.box_centre_xy_m[0] + variation.box_offset_xy_m[0]
     by = g.box_centre_xy_m[1] + variation.box_offset_xy_m[1]
@@ -304,6 +328,97 @@ def initial_rope_polyline(
     if polyline_length_m(out) < params.length_m:
         raise ValueError("initial rope path is shorter than the rope; the scene geometry is inconsistent")
     return out
+
+
+def initial_openings(spec: TrialSpec, geometry: SceneGeometry) -> tuple[float, float]:
+    """The grippers' commanded openings (left, right) while the initial state settles (m): the
+    overhand's right hand closes on the rope laid between its pads; otherwise both hook open."""
+    if spec.knot == "overhand":
+        return geometry.initial_opening_m, 0.0
+    return geometry.initial_opening_m, geometry.initial_opening_m
+
+
+#: a rope laid with 20 mm chords along a path is about this much shorter end to end than the path
+#: (the corners of the two turns): the handed-over rope has this much less than the path's length
+_CHORD_LOSS_M = 0.06
+
+
+def _dense(points: list[np.ndarray], step_m: float = 0.003) -> np.ndarray:
+    pts = [np.asarray(p, dtype=float) for p in points]
+    return np.concatenate(
+        [
+            np.linspace(a, b, max(2, int(np.linalg.norm(b - a) / step_m)), endpoint=False)
+            for a, b in zip(pts[:-1], pts[1:], strict=True)
+        ]
+        + [pts[-1][None]]
+    )
+
+
+def initial_rope(
+    spec: TrialSpec, variation: Variation, geometry: SceneGeometry, params: RopeParams, q: np.ndarray
+) -> tuple[RopeParams, np.ndarray]:
+    """The rope and the polyline it is laid along at the start (left end first).
+
+    Bowknot: :func:`initial_rope_polyline` as it is. Overhand: the crossed start. The nominal
+    ``handover_base_length_m`` stretch up to where it rises to the right hand, then up between the
+    right pads (the right holds it: :func:`initial_openings`), over to the left hand (arched), in
+    over the left fingertips and down the finger gap to ``handover_depth_m`` from the palm face. The rope's length follows from that path (the left
+    tail is what the hang shift leaves it); a ``length_m`` or ``links`` in the spec's rope_params
+    keeps the handed-over end where it is and shortens or lengthens the left tail instead.
+    """
+    if spec.knot != "overhand":
+        return params, initial_rope_polyline(spec, variation, geometry, params, q)
+    g = geometry
+    base_links = max(3, round(g.handover_base_length_m / params.spacing_m))
+    base = replace(params, length_m=g.handover_base_length_m, links=base_links)
+    poly = initial_rope_polyline(spec, variation, g, base, q)
+    right_wrap = _wrap(
+        "right", q, g.hook_mid_m, g.wrap_advance_m, g.wrap_turns, g.initial_opening_m, params.radius_m
+    )
+    # the rope rises from the box to the right hand and runs between its pads (across the finger
+    # gap, along the gripper's up axis) instead of round its fingers: the right holds it
+    k = max(1, path_index(poly, right_wrap[0]) - 8)
+    r_tcp, _, _, r_up = _finger_frame("right", q)
+    if r_up[2] < 0:
+        r_up = -r_up
+    tcp, approach, _, _ = _finger_frame("left", q)
+    grip = rb.GRIPPER
+    palm_face = tcp - approach * (grip.finger_length_m - 0.5 * grip.pad_length_m)
+    above_tips = palm_face + approach * (grip.finger_length_m + 0.03)
+    arc_top = 0.5 * (r_tcp + above_tips) + np.array([0.0, 0.0, g.handover_arc_m])
+    laid = _dense(
+        [
+            poly[k],
+            r_tcp - r_up * 0.03,
+            r_tcp + r_up * 0.03,
+            arc_top,
+            above_tips,
+            palm_face + approach * g.handover_depth_m,
+        ]
+    )
+    path = np.concatenate([poly[:k], laid])
+    spacing = params.spacing_m
+    fixed = "length_m" in spec.rope_params or "links" in spec.rope_params
+    if fixed:
+        links = int(params.links)
+    else:
+        links = int(round((polyline_length_m(path) - _CHORD_LOSS_M) / spacing))
+    # walk the chain back from the handed-over end, so that the end lies exactly where it is laid
+    # (a chain walked from the left end lands a centimetre or two off); the left tail takes the rest.
+    # Chords lose a little more on some seeds' paths than the allowance: a link less then.
+    joints = None
+    for n in (links,) if fixed else (links, links - 1, links - 2):
+        try:
+            joints = resample_chain(path[::-1], n, spacing)[::-1]
+            links = n
+            break
+        except ValueError:
+            continue
+    if joints is None:
+        raise ValueError(
+            f"rope_params: {links * spacing:.3f} m of rope is longer than the crossed start's path allows"
+        )
+    return replace(params, length_m=links * spacing, links=links), np.ascontiguousarray(joints)
 
 
 def path_index(points: np.ndarray, target: np.ndarray) -> int:

@@ -29,8 +29,9 @@ from .scenario import (
     Randomisation,
     SceneGeometry,
     Variation,
+    initial_openings,
     initial_posture,
-    initial_rope_polyline,
+    initial_rope,
     rope_params,
     sample_variation,
 )
@@ -115,8 +116,9 @@ class World:
         self.robot, self.index = load_robot(cid, self._urdf, q=q0)
         self._build_table_and_box()
         params: RopeParams = rope_params(spec, self.variation)
-        if rope_polyline is None:
-            rope_polyline = initial_rope_polyline(spec, self.variation, cfg.scene, params, q0)
+        scenario_rope = rope_polyline is None
+        if scenario_rope:
+            params, rope_polyline = initial_rope(spec, self.variation, cfg.scene, params, q0)
         self.rope = Rope(cid, params, rope_polyline)
         if anchor:
             self._tie_rope_to_box()
@@ -130,10 +132,13 @@ class World:
         self._rope_on_fingers = {s: False for s in rb.SIDES}
         self._near = False
         self.target = q0.copy()
-        self._servo = q0.copy()
+        # the overhand's right hand closes on the rope laid between its pads while the state settles
+        if scenario_rope:
+            self.target[rb.LEFT_GRIPPER], self.target[rb.RIGHT_GRIPPER] = initial_openings(spec, cfg.scene)
+        self._servo = self.target.copy()
         self._drive()
-        for _ in range(int(round(cfg.scene.settle_s / self.dt_s)) if settle else 0):
-            self._physics_step(update_grasp=False)
+        for k in range(int(round(cfg.scene.settle_s / self.dt_s)) if settle else 0):
+            self._physics_step(update_grasp=(k % cfg.grasp.check_every_steps == 0))
         self.step_count = 0
         self.sim_time_s = 0.0
         self._update_contacts(emit=False)
