@@ -5,7 +5,9 @@ robot is switched off, so that no knot can live around a finger; the rope settle
 it is tugged (overhand: its own end links pulled apart; bowknot: its two loops pulled apart, which
 tightens a real bow); it is read again. Never from the script's progress or the phase reached.
 
-- overhand success: the tugged rope's knot determinant is 3 (Alexander polynomial t^2 - t + 1),
+- overhand success: the rope reads trefoil as the hands still hold it and again freed before the tug
+  (the judge's release and tug test a knot, they may not tie one), and the tugged rope's knot
+  determinant is 3 (Alexander polynomial t^2 - t + 1),
   under every closure of its open ends and with the tips cut off (``topology.robust_knot``);
 - bowknot success: after the tug the rope is a slip knot (the whole rope unknotted, the piece from
   an end to a loop's apex knotted) with two loops standing clear of the knot core.
@@ -166,6 +168,9 @@ def judge_rope(
 def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str], None]) -> Result:
     assert world.spec is not None and world.rope is not None
     spec, rope = world.spec, world.rope
+    # the rope as the robot hands it over, still held: an overhand must already read trefoil here,
+    # so that no knot made by the judge's own release or tug counts (docs/judge.md, "Made by the judge")
+    held = analyse(rope.centreline(), projections=settings.projections, seed=spec.seed)
     world.release_all()
     if hasattr(world, "_servo"):
         servo = world._servo  # type: ignore[attr-defined]
@@ -216,13 +221,25 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
         and after_slip.is_slip
         and all(_slip(line, loops, settings, spec.seed, c).is_slip for c in CLOSURES if c != "sphere")
     )
-    end_artifact = False
+    end_artifact = made_by_tug = False
     if spec.knot == "overhand":
         # determinant 3 alone would also pass other knots: name the trefoil by its polynomial, and
         # only when no closure or trimmed tip reads otherwise
         end_artifact = robust is not None and robust.knot != "trefoil"
-        success = after.knot == "trefoil" and not end_artifact
-        if end_artifact and robust is not None:
+        # the tug must tighten a knot, not tie one: pulling the ends of a loose rope can draw an end
+        # through a loop lying beside it (measured: the overhand's crossed start held still for 10 s
+        # read unknot, and trefoil after the tug), so the freed rope must read trefoil before it too
+        # ... and so must the rope as the hands held it: freeing a rope from the fingers (collision
+        # off) can leave an end inside a turn that lay round them (measured: the crossed start held
+        # still for 10 s read unknot while held, trefoil once freed)
+        made_by_tug = after.knot == "trefoil" and (before.knot != "trefoil" or held.knot != "trefoil")
+        success = after.knot == "trefoil" and not end_artifact and not made_by_tug
+        if made_by_tug:
+            reason = (
+                f"the judge made the knot (held rope {held.knot}, freed rope {before.knot} before the tug): "
+                "no knot was tied"
+            )
+        elif end_artifact and robust is not None:
             readings = ", ".join(f"{k} {v}" for k, v in robust.readings.items())
             reason = f"the trefoil reading rests on where an end lies ({readings})"
         elif success:
@@ -247,12 +264,15 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
     return Result(
         trial_id=spec.trial_id,
         success=bool(success),
-        knot_found="end-artifact"
+        knot_found="judge-made"
+        if made_by_tug
+        else "end-artifact"
         if end_artifact
         else _knot_name(after, bool(after_slip.is_slip), loops_clear),
         reason=reason,
         sim_time_s=world.sim_time_s,
         invariants={
+            "held": held.to_dict(),
             "before_tug": {**before.to_dict(), "slip": bool(before_slip.is_slip), "loops": len(loops_before)},
             "after_tug": {
                 **after.to_dict(),

@@ -139,6 +139,9 @@ class World:
         self._drive()
         for k in range(int(round(cfg.scene.settle_s / self.dt_s)) if settle else 0):
             self._physics_step(update_grasp=(k % cfg.grasp.check_every_steps == 0))
+        # grasps taken while settling belong to the initial state (privileged_state says which
+        # links are held): the trial's events start with its "initial" phase
+        self._events = []
         self.step_count = 0
         self.sim_time_s = 0.0
         self._update_contacts(emit=False)
