@@ -109,7 +109,8 @@ def test_expert_ties_the_knot(world, knot, pattern):
 
 
 def test_expert_ties_the_overhand_pattern_1(overhand_runs):
-    # 4 of 4 on the reference machine; a margin for other machines' chaotic physics
+    # all 4 knotted here under session 5's first judge, at least 2 under today's; a margin for other
+    # machines' chaotic physics
     outcomes = {seed: (result.success, result.reason) for seed, _, result in overhand_runs}
     assert sum(ok for ok, _ in outcomes.values()) >= 2, outcomes
 
