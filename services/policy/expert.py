@@ -52,7 +52,7 @@ class ExpertPolicy(Policy):
         self.done = False
         self.retries = 0
         if spec.knot == "overhand":
-            segs = mo.overhand_other_side_segments() if self.other_side else mo.overhand_segments()
+            segs = mo.overhand_segments(other_side=self.other_side)
             # after the close and its hold: the grasp check (and retries) before the withdrawal
             self.plan = [*segs[:3], self._check_left_grasp, *segs[3:]]
             return

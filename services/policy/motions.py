@@ -155,49 +155,28 @@ class SegmentPlayer:
 WITHDRAW_PITCH_RAD = math.radians(-80.0)
 WITHDRAW_RISE_M = 0.02
 WITHDRAW_STEPS = 8
-#: action 3: where each hand moves after the withdrawal (m, from where it is), in this many steps
-ACTION3_LEFT_MOVE_M = (0.0, 0.0, 0.0)
-ACTION3_RIGHT_MOVE_M = (0.0, 0.0, 0.0)
-ACTION3_STEPS = 2
 
 
-def overhand_segments(left: HandPose | None = None, right: HandPose | None = None) -> list[Segment]:
+def overhand_segments(other_side: bool = False) -> list[Segment]:
     """The overhand from the crossed start (the right hand holds the rope, its tail laid along the
-    left finger gap; it keeps holding throughout): action 1, the left closes on that end; action 2, the left withdraws from its turn (fingers down, hand up), which
-    slides the turn off the fingertips over that end; action 3, both hands hold still, the knot
-    hanging from the left hand, until the judge lets go and tugs."""
-    left = left or START["left"]
-    right = right or START["right"]
-    out = left.moved(dz=WITHDRAW_RISE_M, pitch_rad=WITHDRAW_PITCH_RAD)
-    return [
-        Segment("initial", left, right, HOOK_M, CLOSED_M, 2, "hold"),
-        Segment("action1", left, right, CLOSED_M, CLOSED_M, 1, "left_close"),
-        Segment("action1", left, right, CLOSED_M, CLOSED_M, 4, "left_hold"),
-        Segment("action2", out, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, "left_withdraw"),
-        Segment(
-            "action3",
-            out.moved(*ACTION3_LEFT_MOVE_M),
-            right.moved(*ACTION3_RIGHT_MOVE_M),
-            CLOSED_M,
-            CLOSED_M,
-            ACTION3_STEPS,
-            "apart",
-        ),
-    ]
+    left finger gap; it keeps holding throughout): action 1, the left closes on that end; action 2,
+    the left withdraws from its turn (fingers down, hand up), which slides the turn off the
+    fingertips over that end; action 3, both hands hold still, the knot hanging from the left hand,
+    until the judge lets go and tugs.
 
-
-def overhand_other_side_segments() -> list[Segment]:
-    """The negative control of the overhand: the left closes on the end as the programme does, then
-    pushes its fingers up and forward instead of withdrawing, so its turn stays on the fingers and
-    the end never passes through it."""
+    ``other_side`` is the negative control: in action 2 the left pushes its fingers up and forward
+    instead, so its turn stays on the fingers and the end never passes through it."""
     left, right = START["left"], START["right"]
-    push = left.moved(dx=0.03, dz=0.04, pitch_rad=math.radians(80.0))
+    if other_side:
+        out, label = left.moved(dx=0.03, dz=0.04, pitch_rad=math.radians(80.0)), "left_push_other_side"
+    else:
+        out, label = left.moved(dz=WITHDRAW_RISE_M, pitch_rad=WITHDRAW_PITCH_RAD), "left_withdraw"
     return [
         Segment("initial", left, right, HOOK_M, CLOSED_M, 2, "hold"),
         Segment("action1", left, right, CLOSED_M, CLOSED_M, 1, "left_close"),
         Segment("action1", left, right, CLOSED_M, CLOSED_M, 4, "left_hold"),
-        Segment("action2", push, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, "left_push_other_side"),
-        Segment("action3", push, right, CLOSED_M, CLOSED_M, 2, "hold"),
+        Segment("action2", out, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, label),
+        Segment("action3", out, right, CLOSED_M, CLOSED_M, 2, "hold"),
     ]
 
 

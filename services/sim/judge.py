@@ -170,7 +170,11 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
     spec, rope = world.spec, world.rope
     # the rope as the robot hands it over, still held: an overhand must already read trefoil here,
     # so that no knot made by the judge's own release or tug counts (docs/judge.md, "Made by the judge")
-    held = analyse(rope.centreline(), projections=settings.projections, seed=spec.seed)
+    held = (
+        analyse(rope.centreline(), projections=settings.projections, seed=spec.seed)
+        if spec.knot == "overhand"
+        else None
+    )
     world.release_all()
     if hasattr(world, "_servo"):
         servo = world._servo  # type: ignore[attr-defined]
@@ -221,20 +225,20 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
         and after_slip.is_slip
         and all(_slip(line, loops, settings, spec.seed, c).is_slip for c in CLOSURES if c != "sphere")
     )
-    end_artifact = made_by_tug = False
+    end_artifact = made_by_judge = False
     if spec.knot == "overhand":
         # determinant 3 alone would also pass other knots: name the trefoil by its polynomial, and
         # only when no closure or trimmed tip reads otherwise
         end_artifact = robust is not None and robust.knot != "trefoil"
-        # the tug must tighten a knot, not tie one: pulling the ends of a loose rope can draw an end
-        # through a loop lying beside it (measured: the overhand's crossed start held still for 10 s
-        # read unknot, and trefoil after the tug), so the freed rope must read trefoil before it too
-        # ... and so must the rope as the hands held it: freeing a rope from the fingers (collision
+        # the judge tests a knot, it may not tie one: freeing the rope from the fingers (collision
         # off) can leave an end inside a turn that lay round them (measured: the crossed start held
-        # still for 10 s read unknot while held, trefoil once freed)
-        made_by_tug = after.knot == "trefoil" and (before.knot != "trefoil" or held.knot != "trefoil")
-        success = after.knot == "trefoil" and not end_artifact and not made_by_tug
-        if made_by_tug:
+        # still for 10 s read unknot while held, trefoil freed and after the tug), so the rope must
+        # read trefoil as the hands held it; and freed, before the tug (a precaution: the tug is to
+        # tighten a knot, not to draw an end through a loop)
+        assert held is not None
+        made_by_judge = after.knot == "trefoil" and (held.knot != "trefoil" or before.knot != "trefoil")
+        success = after.knot == "trefoil" and not end_artifact and not made_by_judge
+        if made_by_judge:
             reason = (
                 f"the judge made the knot (held rope {held.knot}, freed rope {before.knot} before the tug): "
                 "no knot was tied"
@@ -265,14 +269,14 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
         trial_id=spec.trial_id,
         success=bool(success),
         knot_found="judge-made"
-        if made_by_tug
+        if made_by_judge
         else "end-artifact"
         if end_artifact
         else _knot_name(after, bool(after_slip.is_slip), loops_clear),
         reason=reason,
         sim_time_s=world.sim_time_s,
         invariants={
-            "held": held.to_dict(),
+            "held": held.to_dict() if held is not None else None,
             "before_tug": {**before.to_dict(), "slip": bool(before_slip.is_slip), "loops": len(loops_before)},
             "after_tug": {
                 **after.to_dict(),

@@ -6,9 +6,10 @@ is wound once round both fingers of that gripper (fingers pointing forward and s
 side). The overhand patterns set where the turn lies on the LEFT gripper's fingers: 1 across them
 near the finger base, 2 diagonally from the base, 3 across them near the fingertips.
 
-The overhand starts with the ropes crossed (docs/motions.md, "Session 5"): the right tail is laid
-from the right turn over to the left hand and down the left fingers' gap, its end short of the left
-turn, as a person hands the robot the rope; the left tail hangs from the left turn. The left turn is
+The overhand starts with the ropes crossed (docs/motions.md, "Session 5"): the right hand holds the
+rope between its pads (no turn) and its tail is laid over to the left hand and down the left
+fingers' gap, its end short of the left turn, as a person hands the robot the rope; the left tail
+hangs from the left turn. The left turn is
 wound so that the move of the motions (the turn slid off the fingertips over that end) ties an
 overhand knot: wound the other way the same move leaves the rope unknotted (measured on the laid
 geometry, docs/motions.md). A bowknot has one initial state, both tails hanging and the opposite
@@ -69,7 +70,7 @@ class SceneGeometry:
     # the overhand's crossed start: the right tail over to the left hand, along its finger gap to
     # this far from the palm face (short of the left turn, inside the pads), arched this much above
     # the straight line between the hands; the rope is the nominal 1.6 m stretch centred on the box
-    # up to the right turn, then the laid tail (its length follows from the path)
+    # up to where it rises to the right hand, then the laid tail (its length follows from the path)
     handover_depth_m: float = 0.022
     handover_arc_m: float = 0.06
     handover_base_length_m: float = 1.6
@@ -307,13 +308,7 @@ def initial_rope_polyline(
     left_tail = tail(left_wrap[-1], twist + variation.twist_left_rad, tail_len, 1.0)
     right_tail = tail(right_wrap[-1], twist + variation.twist_right_rad, tail_len, -1.0)
     path = [*left_tail[::-1], *left_wrap[::-1], box_left, box_right, *right_wrap, *right_tail]
-    dense = np.concatenate(
-        [
-            np.linspace(a, b, max(2, int(np.linalg.norm(b - a) / 0.004)), endpoint=False)
-            for a, b in zip(path[:-1], path[1:], strict=True)
-        ]
-        + [path[-1][None]]
-    )
+    dense = _dense(path, step_m=0.004)
     seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     # centre of the rope under the box, moved by the hang shift (a longer left tail pulls it left)
@@ -344,6 +339,7 @@ _CHORD_LOSS_M = 0.06
 
 
 def _dense(points: list[np.ndarray], step_m: float = 0.003) -> np.ndarray:
+    """The polyline through ``points`` with a point every ``step_m`` or less (the last one kept)."""
     pts = [np.asarray(p, dtype=float) for p in points]
     return np.concatenate(
         [
@@ -362,8 +358,8 @@ def initial_rope(
     Bowknot: :func:`initial_rope_polyline` as it is. Overhand: the crossed start. The nominal
     ``handover_base_length_m`` stretch up to where it rises to the right hand, then up between the
     right pads (the right holds it: :func:`initial_openings`), over to the left hand (arched), in
-    over the left fingertips and down the finger gap to ``handover_depth_m`` from the palm face. The rope's length follows from that path (the left
-    tail is what the hang shift leaves it); a ``length_m`` or ``links`` in the spec's rope_params
+    over the left fingertips and down the finger gap to ``handover_depth_m`` from the palm face.
+    The rope's length follows from that path (the left tail is what the hang shift leaves it); a ``length_m`` or ``links`` in the spec's rope_params
     keeps the handed-over end where it is and shortens or lengthens the left tail instead.
     """
     if spec.knot != "overhand":
