@@ -28,8 +28,8 @@ NOT_YET = (
     "knotting reliably on the crossed start (docs/results.md)"
 )
 #: development seeds on which the expert's pattern-1 overhand knotted on the reference machine
-#: (docs/motions.md, "Session 5"); picked to keep a real success in the suite, not to measure a rate
-OVERHAND_SEEDS = (20002, 20003, 20005, 20013)
+#: (docs/motions.md, "Session 6"); picked to keep a real success in the suite, not to measure a rate
+OVERHAND_SEEDS = (20000, 20001, 20002, 20003)
 
 
 class Recorder:
@@ -109,8 +109,8 @@ def test_expert_ties_the_knot(world, knot, pattern):
 
 
 def test_expert_ties_the_overhand_pattern_1(overhand_runs):
-    # all 4 knotted here under session 5's first judge, at least 2 under today's; a margin for other
-    # machines' chaotic physics
+    # all 4 knotted on the reference machine (session 6, about 85% of development seeds); at least 2
+    # asserted, a margin for other machines' chaotic physics
     outcomes = {seed: (result.success, result.reason) for seed, _, result in overhand_runs}
     assert sum(ok for ok, _ in outcomes.values()) >= 2, outcomes
 
@@ -137,6 +137,41 @@ def test_the_withdrawal_cut_short_ties_no_knot(world, knotting_seed):
     result = run_trial(world, rec, TrialSpec("exp-cut", knot="overhand", pattern=1, seed=knotting_seed))
     assert rec.commands[-1].done
     assert not result.success and result.knot_found != "overhand", result.reason
+
+
+class _NoWithdrawal(ExpertPolicy):
+    """The overhand programme with the left staying in its turn in action 2: the rest (the close on
+    the end, the set-down of action 3) as it is."""
+
+    def reset(self, spec):
+        super().reset(spec)
+        stay = mo.START["left"]
+        moved = {"left_withdraw": stay, "hold": stay, "set_down": stay.moved(dz=-mo.SET_DOWN_M)}
+        self.plan = [
+            replace(s, left=moved[s.label]) if isinstance(s, mo.Segment) and s.phase != "initial" and s.label in moved
+            else s
+            for s in self.plan
+        ]
+
+
+def test_the_set_down_alone_ties_no_knot(world, knotting_seed):
+    # action 3 lowers the hands with what they hold; without the withdrawal before it, no knot
+    rec = Recorder(_NoWithdrawal())
+    result = run_trial(world, rec, TrialSpec("exp-stay", knot="overhand", pattern=1, seed=knotting_seed))
+    labels = {c.phase for c in rec.commands if c.phase}
+    assert labels == set(mo.PHASES)
+    assert not result.success and result.knot_found != "overhand", result.reason
+
+
+def test_action_3_sets_the_knot_down_with_both_hands():
+    segs = mo.overhand_segments()
+    withdrawn, last = segs[-3], segs[-1]
+    assert withdrawn.label == "left_withdraw" and last.phase == "action3"
+    for side in ("left", "right"):
+        before, after = getattr(segs[-2], side).pos, getattr(last, side).pos
+        assert after[2] == pytest.approx(before[2] - mo.SET_DOWN_M)
+        assert after[:2] == pytest.approx(before[:2])
+    assert last.left_open_m == last.right_open_m == mo.CLOSED_M  # nothing lets go before the judge
 
 
 def test_the_turn_pushed_up_instead_of_withdrawn_ties_no_knot(world, knotting_seed):

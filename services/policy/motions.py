@@ -155,14 +155,20 @@ class SegmentPlayer:
 WITHDRAW_PITCH_RAD = math.radians(-80.0)
 WITHDRAW_RISE_M = 0.02
 WITHDRAW_STEPS = 8
+#: action 3: both hands go down together this far, so the knot they hold comes to rest at the box
+#: before the judge lets go: released 12 cm higher it fell, and in the fall the end dropped back
+#: through the loose turn (knot still read as the hands held it, lost freed: 4 of 7 development
+#: seeds; set down: 0 of 10; docs/motions.md, "Session 6")
+SET_DOWN_M = 0.12
+SET_DOWN_STEPS = 8
 
 
 def overhand_segments(other_side: bool = False) -> list[Segment]:
     """The overhand from the crossed start (the right hand holds the rope, its tail laid along the
     left finger gap; it keeps holding throughout): action 1, the left closes on that end; action 2,
     the left withdraws from its turn (fingers down, hand up), which slides the turn off the
-    fingertips over that end; action 3, both hands hold still, the knot hanging from the left hand,
-    until the judge lets go and tugs.
+    fingertips over that end; action 3, both hands hold still, then go down together and set the
+    knot hanging between them down at the box, where the judge lets go and tugs.
 
     ``other_side`` is the negative control: in action 2 the left pushes its fingers up and forward
     instead, so its turn stays on the fingers and the end never passes through it."""
@@ -171,12 +177,14 @@ def overhand_segments(other_side: bool = False) -> list[Segment]:
         out, label = left.moved(dx=0.03, dz=0.04, pitch_rad=math.radians(80.0)), "left_push_other_side"
     else:
         out, label = left.moved(dz=WITHDRAW_RISE_M, pitch_rad=WITHDRAW_PITCH_RAD), "left_withdraw"
+    down_left, down_right = out.moved(dz=-SET_DOWN_M), right.moved(dz=-SET_DOWN_M)
     return [
         Segment("initial", left, right, HOOK_M, CLOSED_M, 2, "hold"),
         Segment("action1", left, right, CLOSED_M, CLOSED_M, 1, "left_close"),
         Segment("action1", left, right, CLOSED_M, CLOSED_M, 4, "left_hold"),
         Segment("action2", out, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, label),
         Segment("action3", out, right, CLOSED_M, CLOSED_M, 2, "hold"),
+        Segment("action3", down_left, down_right, CLOSED_M, CLOSED_M, SET_DOWN_STEPS, "set_down"),
     ]
 
 

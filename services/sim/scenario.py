@@ -69,11 +69,14 @@ class SceneGeometry:
     hook_mid_m: float = 0.024
     # the overhand's crossed start: the right tail over to the left hand, along its finger gap to
     # this far from the palm face (short of the left turn, inside the pads), arched this much above
-    # the straight line between the hands; the rope is the nominal 1.6 m stretch centred on the box
-    # up to where it rises to the right hand, then the laid tail (its length follows from the path)
+    # the straight line between the hands; the rope is a 1.8 m stretch centred on the box up to
+    # where it rises to the right hand, then the laid tail (its length follows from the path). 1.8,
+    # not 1.6: the longer left tail lies on the table, whose friction keeps it from being fed through
+    # the knot while the hands hold it (the knot still read as held: 20/20 development seeds with the
+    # set-down of motions.overhand_segments, 1.6: 7/10; docs/motions.md, "Session 6")
     handover_depth_m: float = 0.022
     handover_arc_m: float = 0.06
-    handover_base_length_m: float = 1.6
+    handover_base_length_m: float = 1.8
     # the left turn of the overhand wound the other way round the fingers (mirrored in the gripper's
     # up axis): with it the turn slid over the handed-over end is a trefoil, without it an unknot
     overhand_left_turn_mirrored: bool = True
