@@ -157,8 +157,8 @@ WITHDRAW_RISE_M = 0.02
 WITHDRAW_STEPS = 8
 #: action 3: both hands go down together this far, so the knot they hold comes to rest at the box
 #: before the judge lets go: released 12 cm higher it fell, and in the fall the end dropped back
-#: through the loose turn (knot still read as the hands held it, lost freed: 4 of 7 development
-#: seeds; set down: 0 of 10; docs/motions.md, "Session 6")
+#: through the loose turn (of the knots read as the hands held them, lost once freed: 3 of 9
+#: development seeds without the set-down, 1 of 18 with it; docs/motions.md, "Session 6")
 SET_DOWN_M = 0.12
 SET_DOWN_STEPS = 8
 

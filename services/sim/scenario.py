@@ -72,8 +72,9 @@ class SceneGeometry:
     # the straight line between the hands; the rope is a 1.8 m stretch centred on the box up to
     # where it rises to the right hand, then the laid tail (its length follows from the path). 1.8,
     # not 1.6: the longer left tail lies on the table, whose friction keeps it from being fed through
-    # the knot while the hands hold it (the knot still read as held: 20/20 development seeds with the
-    # set-down of motions.overhand_segments, 1.6: 7/10; docs/motions.md, "Session 6")
+    # the knot while the hands hold it (the knot read as the hands hold it before the judge: 18/20
+    # development seeds with 1.8, 9/9 without the set-down; 1.6: 7/10, 3/5 with the set-down;
+    # docs/motions.md, "Session 6")
     handover_depth_m: float = 0.022
     handover_arc_m: float = 0.06
     handover_base_length_m: float = 1.8
