@@ -148,7 +148,8 @@ class _NoWithdrawal(ExpertPolicy):
         stay = mo.START["left"]
         moved = {"left_withdraw": stay, "hold": stay, "set_down": stay.moved(dz=-mo.SET_DOWN_M)}
         self.plan = [
-            replace(s, left=moved[s.label]) if isinstance(s, mo.Segment) and s.phase != "initial" and s.label in moved
+            replace(s, left=moved[s.label])
+            if isinstance(s, mo.Segment) and s.phase != "initial" and s.label in moved
             else s
             for s in self.plan
         ]

@@ -1,0 +1,74 @@
+"""Count why overhand trials failed, from the judge's own readings in `knotlab eval --out` records.
+
+    .venv/bin/python scripts/failure_causes.py data/eval/s6_expert_p1_red-blue.json [more.json ...]
+
+The judge reads the rope three times (docs/judge.md): as the hands hold it, freed before the tug,
+after the tug. Each failed trial is put in the first class that fits:
+
+- never held: the rope did not read trefoil as the hands held it (no knot made, or lost before
+  the judge began);
+- lost freed: trefoil held, not freed (lost in the judge's release, or another knot made there);
+- lost in the tug: trefoil freed, not after the tug;
+- end artifact / judge-made: the judge's own refusals (``knot_found``);
+- other: anything else (an error, an unreadable rope).
+
+Prints one Markdown row per file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+CLASSES = ("never held", "lost freed", "lost in the tug", "end artifact", "judge-made", "other")
+
+
+def cause(record: dict) -> str:
+    """The failure class of one failed trial record (see the module docstring)."""
+    judge = record.get("judge") or {}
+    found = judge.get("knot_found", "")
+    if found == "end-artifact":
+        return "end artifact"
+    if found == "judge-made":
+        return "judge-made"
+    inv = judge.get("invariants") or {}
+    held = (inv.get("held") or {}).get("knot")
+    before = (inv.get("before_tug") or {}).get("knot")
+    after = (inv.get("after_tug") or {}).get("knot")
+    if record.get("error") or held is None:
+        return "other"
+    if held != "trefoil":
+        return "never held"
+    if before != "trefoil":
+        return "lost freed"
+    if after != "trefoil":
+        return "lost in the tug"
+    return "other"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("records", nargs="+", type=Path, help="JSON lists written by knotlab eval --out")
+    args = ap.parse_args()
+    loaded = []
+    for path in args.records:  # every file read before anything is printed
+        try:
+            records = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SystemExit(f"{path}: not a readable eval record file ({exc})") from exc
+        if not isinstance(records, list):
+            raise SystemExit(f"{path}: expected a JSON list of trial records (knotlab eval --out)")
+        loaded.append((path, records))
+    print("| records | knotted | " + " | ".join(CLASSES) + " |")
+    print("| --- | --- | " + " | ".join("---" for _ in CLASSES) + " |")
+    for path, records in loaded:
+        wins = sum(bool(r.get("success")) for r in records)
+        counts = Counter(cause(r) for r in records if not r.get("success"))
+        cells = " | ".join(str(counts.get(c, 0)) for c in CLASSES)
+        print(f"| {path.name} | {wins}/{len(records)} | {cells} |")
+
+
+if __name__ == "__main__":
+    main()
