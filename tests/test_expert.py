@@ -159,8 +159,8 @@ def test_the_set_down_alone_ties_no_knot(world, knotting_seed):
     # action 3 lowers the hands with what they hold; without the withdrawal before it, no knot
     rec = Recorder(_NoWithdrawal())
     result = run_trial(world, rec, TrialSpec("exp-stay", knot="overhand", pattern=1, seed=knotting_seed))
-    labels = {c.phase for c in rec.commands if c.phase}
-    assert labels == set(mo.PHASES)
+    phases = {c.phase for c in rec.commands if c.phase}
+    assert phases == set(mo.PHASES)  # the programme ran to its end, set-down included
     assert not result.success and result.knot_found != "overhand", result.reason
 
 
