@@ -3,9 +3,12 @@
     python scripts/expert_dev.py --knot overhand --pattern 1 --seeds 20000-20004
     python scripts/expert_dev.py --policy handcrafted --nominal
     python scripts/expert_dev.py --knot overhand --seeds 100-119 --rope white   # evaluation seeds
+    python scripts/expert_dev.py --knot overhand --seeds 20009,20011 --trace    # where a knot is lost
 
 Prints one key=value line per trial (judge's verdict, reason, wall time, the expert's own log and
-closest approach of the hands) and a table at the end. Develop on seeds >= 20000; 100-119 are
+closest approach of the hands) and a table at the end. ``--trace`` adds the rope's knot type read at
+every control step of actions 2 and 3 (one letter a step: t trefoil, u unknot, ...) and the judge's
+three readings (held, freed before the tug, after it): where a knot is made and where it is lost. Develop on seeds >= 20000; 100-119 are
 the evaluation seeds.
 """
 
@@ -32,14 +35,16 @@ def seed_range(text: str) -> list[int]:
 
 
 class Recording:
-    """Wraps a policy and keeps its commands (for the hands' closest approach)."""
+    """Wraps a policy and keeps its commands (for the hands' closest approach); with ``world``, also
+    the rope's knot type at each control step of actions 2 and 3 (``trace``)."""
 
-    def __init__(self, policy):
-        self.policy, self.commands = policy, []
+    def __init__(self, policy, world=None):
+        self.policy, self.commands, self.world = policy, [], world
         self.privileged, self.name = policy.privileged, policy.name
+        self.trace, self._phase, self._seed = "", "", 0
 
     def reset(self, spec):
-        self.commands = []
+        self.commands, self.trace, self._phase, self._seed = [], "", "", spec.seed
         self.policy.reset(spec)
 
     def observe_state(self, state):
@@ -48,6 +53,11 @@ class Recording:
     def act(self, obs):
         cmd = self.policy.act(obs)
         self.commands.append(cmd)
+        self._phase = cmd.phase or self._phase
+        if self.world is not None and self._phase in ("action2", "action3") and not cmd.done:
+            from knotlab.topology import analyse
+
+            self.trace += analyse(self.world.rope.centreline(), projections=9, seed=self._seed).knot[0]
         return cmd
 
     def hidden_state(self):
@@ -128,6 +138,11 @@ def main() -> None:
     ap.add_argument("--seeds", default="20000-20004", help="e.g. 20000-20009 (dev) or 100-119 (evaluation)")
     ap.add_argument("--nominal", action="store_true", help="the nominal state (randomise=False), one trial")
     ap.add_argument(
+        "--trace",
+        action="store_true",
+        help="the knot read at each step of actions 2-3 and at the judge's readings",
+    )
+    ap.add_argument(
         "--snapshots", metavar="DIR", help="save camera + overview at each phase's start as DIR/motions_*.png"
     )
     ap.add_argument(
@@ -140,7 +155,9 @@ def main() -> None:
     pattern = args.pattern if args.knot == "overhand" else None
     seeds = [0] if args.nominal else seed_range(args.seeds)
     world = World()
-    policy = Recording(ExpertPolicy() if args.policy == "expert" else HandcraftedPolicy())
+    policy = Recording(
+        ExpertPolicy() if args.policy == "expert" else HandcraftedPolicy(), world if args.trace else None
+    )
     wins, rows = 0, []
     for seed in seeds:
         spec = TrialSpec(
@@ -152,6 +169,10 @@ def main() -> None:
         clearance = min(rb.gripper_clearance_m(c.targets) for c in policy.commands)
         wins += int(result.success)
         log = "; ".join(getattr(policy.policy, "log", []))
+        if args.trace:
+            inv = result.invariants or {}
+            readings = [(inv.get(k) or {}).get("knot", "-") for k in ("held", "before_tug", "after_tug")]
+            log += f" | trace={policy.trace} held={readings[0]} freed={readings[1]} tugged={readings[2]}"
         print(
             f"trial=t{seed} policy={args.policy} knot={args.knot} pattern={pattern} rope={args.rope} "
             f"success={result.success} found={result.knot_found} steps={result.steps} wall_s={wall:.1f} "

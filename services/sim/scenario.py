@@ -363,8 +363,9 @@ def initial_rope(
     ``handover_base_length_m`` stretch up to where it rises to the right hand, then up between the
     right pads (the right holds it: :func:`initial_openings`), over to the left hand (arched), in
     over the left fingertips and down the finger gap to ``handover_depth_m`` from the palm face.
-    The rope's length follows from that path (the left tail is what the hang shift leaves it); a ``length_m`` or ``links`` in the spec's rope_params
-    keeps the handed-over end where it is and shortens or lengthens the left tail instead.
+    The rope's length follows from that path (the left tail is what the hang shift leaves it); a
+    ``length_m`` or ``links`` in the spec's rope_params keeps the handed-over end where it is and
+    shortens or lengthens the left tail instead.
     """
     if spec.knot != "overhand":
         return params, initial_rope_polyline(spec, variation, geometry, params, q)
