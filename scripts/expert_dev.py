@@ -7,7 +7,7 @@
 
 Prints one key=value line per trial (judge's verdict, reason, wall time, the expert's own log and
 closest approach of the hands) and a table at the end. ``--trace`` adds the rope's knot type read at
-every control step of actions 2 and 3 (one letter a step: t trefoil, u unknot, ...) and the judge's
+every control step of actions 1-3 (one letter a step: t trefoil, u unknot, ...) and the judge's
 three readings (held, freed before the tug, after it): where a knot is made and where it is lost. Develop on seeds >= 20000; 100-119 are
 the evaluation seeds.
 """
@@ -36,7 +36,7 @@ def seed_range(text: str) -> list[int]:
 
 class Recording:
     """Wraps a policy and keeps its commands (for the hands' closest approach); with ``world``, also
-    the rope's knot type at each control step of actions 2 and 3 (``trace``)."""
+    the rope's knot type at each control step of actions 1-3 (``trace``)."""
 
     def __init__(self, policy, world=None):
         self.policy, self.commands, self.world = policy, [], world
@@ -54,7 +54,7 @@ class Recording:
         cmd = self.policy.act(obs)
         self.commands.append(cmd)
         self._phase = cmd.phase or self._phase
-        if self.world is not None and self._phase in ("action2", "action3") and not cmd.done:
+        if self.world is not None and self._phase in ("action1", "action2", "action3") and not cmd.done:
             from knotlab.topology import analyse
 
             self.trace += analyse(self.world.rope.centreline(), projections=9, seed=self._seed).knot[0]
@@ -140,7 +140,7 @@ def main() -> None:
     ap.add_argument(
         "--trace",
         action="store_true",
-        help="the knot read at each step of actions 2-3 and at the judge's readings",
+        help="the knot read at each step of actions 1-3 and at the judge's readings",
     )
     ap.add_argument(
         "--snapshots", metavar="DIR", help="save camera + overview at each phase's start as DIR/motions_*.png"

@@ -12,6 +12,10 @@ after the tug. Each failed trial is put in the first class that fits:
 - end artifact / judge-made: the judge's own refusals (``knot_found``);
 - other: anything else (an error, an unreadable rope).
 
+Beside the classes, from the sim's events (records written since session 7 keep them): "action-2
+grasp missed", the trials (failed or not) in which the right hand made no grasp after action 2
+began, the paper's main failure ("-" where a file's records carry no events).
+
 Prints one Markdown row per file.
 """
 
@@ -48,6 +52,25 @@ def cause(record: dict) -> str:
     return "other"
 
 
+def action2_grasp(record: dict) -> str | None:
+    """'made', 'missed' or None (no events recorded, or action 2 never began) for one record."""
+    events = record.get("events")
+    if not events:
+        return None
+    began = [e["step"] for e in events if e["kind"] == "phase" and e["name"] == "action2"]
+    if not began:
+        return None
+    made = [
+        e
+        for e in events
+        if e["kind"] == "grasp"
+        and e["name"] == "made"
+        and e["detail"].get("side") == "right"
+        and e["step"] >= began[0]
+    ]
+    return "made" if made else "missed"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("records", nargs="+", type=Path, help="JSON lists written by knotlab eval --out")
@@ -61,13 +84,15 @@ def main() -> None:
         if not isinstance(records, list):
             raise SystemExit(f"{path}: expected a JSON list of trial records (knotlab eval --out)")
         loaded.append((path, records))
-    print("| records | knotted | " + " | ".join(CLASSES) + " |")
-    print("| --- | --- | " + " | ".join("---" for _ in CLASSES) + " |")
+    print("| records | knotted | " + " | ".join(CLASSES) + " | action-2 grasp missed |")
+    print("| --- | --- | " + " | ".join("---" for _ in CLASSES) + " | --- |")
     for path, records in loaded:
         wins = sum(bool(r.get("success")) for r in records)
         counts = Counter(cause(r) for r in records if not r.get("success"))
         cells = " | ".join(str(counts.get(c, 0)) for c in CLASSES)
-        print(f"| {path.name} | {wins}/{len(records)} | {cells} |")
+        grasps = [action2_grasp(r) for r in records]
+        missed = "-" if all(g is None for g in grasps) else str(grasps.count("missed"))
+        print(f"| {path.name} | {wins}/{len(records)} | {cells} | {missed} |")
 
 
 if __name__ == "__main__":

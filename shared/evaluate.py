@@ -49,8 +49,9 @@ def _init_worker(policy_name: str, model_dir: str | None) -> None:
 def _eval_one(spec: TrialSpec) -> dict[str, Any]:
     from knotlab.inproc import TrialRecord, run_trial
 
-    result = run_trial(_WORKER["world"], _WORKER["policy"], spec)
-    return asdict(TrialRecord.from_result(spec, result))
+    events: list = []
+    result = run_trial(_WORKER["world"], _WORKER["policy"], spec, events=events)
+    return asdict(TrialRecord.from_result(spec, result, events))
 
 
 def _collect_one(job: tuple[TrialSpec, str]) -> tuple[int, str, bool]:

@@ -8,10 +8,10 @@ root are the only places that compose the rooms.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
-from knotlab.messages import Command, Observation, PolicyStep, Result, TrialSpec
+from knotlab.messages import Command, Event, Observation, PolicyStep, Result, TrialSpec
 
 
 @dataclass
@@ -25,9 +25,12 @@ class TrialRecord:
     steps: int
     wall_s: float
     error: str = ""
+    #: the sim's phase and grasp events (step, kind, name, detail): where the failure causes are
+    #: counted from (a grasp missed in action 2, a grasp lost)
+    events: list[dict[str, Any]] = field(default_factory=list)
 
     @classmethod
-    def from_result(cls, spec: TrialSpec, result: Result) -> TrialRecord:
+    def from_result(cls, spec: TrialSpec, result: Result, events: list[Event] | None = None) -> TrialRecord:
         from dataclasses import asdict
 
         judge = {
@@ -45,21 +48,42 @@ class TrialRecord:
             result.steps,
             round(result.wall_s, 3),
             result.error,
+            [
+                {"step": e.step, "kind": e.kind, "name": e.name, "detail": dict(e.detail)}
+                for e in events or []
+                if e.kind in ("phase", "grasp")
+            ],
         )
 
 
-def run_trial(world: Any, policy: Any, spec: TrialSpec, writer: Any | None = None) -> Result:
-    """Run one trial of ``policy`` in ``world``; with ``writer`` (an EpisodeWriter) record it all."""
+def run_trial(
+    world: Any,
+    policy: Any,
+    spec: TrialSpec,
+    writer: Any | None = None,
+    events: list[Event] | None = None,
+) -> Result:
+    """Run one trial of ``policy`` in ``world``; with ``writer`` (an EpisodeWriter) record it all;
+    with ``events``, append the sim's events to that list."""
     from knotlab.sim.episode import EpisodeSinks, run_episode
 
     spec = spec.validated()
     policy.reset(spec)
     sinks = EpisodeSinks()
+
+    def on_event(event: Event) -> None:
+        if events is not None:
+            events.append(event)
+        if writer is not None:
+            writer.write(event)
+
     if writer is not None:
         writer.write_spec(spec)
         sinks = EpisodeSinks(
-            observation=writer.write, state=writer.write, event=writer.write, command=writer.write
+            observation=writer.write, state=writer.write, event=on_event, command=writer.write
         )
+    elif events is not None:
+        sinks = EpisodeSinks(event=on_event)
 
     def command_for(obs: Observation) -> Command:
         if policy.privileged:

@@ -15,7 +15,7 @@ import pytest
 
 from knotlab import robot as rb
 from knotlab.inproc import run_trial
-from knotlab.messages import Command, TrialSpec
+from knotlab.messages import Command, Observation, State, TrialSpec
 from knotlab.policy import motions as mo
 from knotlab.policy.expert import ExpertPolicy
 from knotlab.policy.handcrafted import HandcraftedPolicy
@@ -132,31 +132,29 @@ def test_expert_keeps_the_hands_apart(overhand_run):
 
 
 def test_the_withdrawal_cut_short_ties_no_knot(world, knotting_seed):
-    # the judge after one step of action 2: the turn is still on the fingers, the end not through it
-    rec = Recorder(ExpertPolicy(), stop_in_phase="action2", stop_after=1)
+    # the judge after the first step of action 1's withdrawal (the close and its hold take 5): the
+    # turn is still on the fingers, the end not through it
+    rec = Recorder(ExpertPolicy(), stop_in_phase="action1", stop_after=6)
     result = run_trial(world, rec, TrialSpec("exp-cut", knot="overhand", pattern=1, seed=knotting_seed))
     assert rec.commands[-1].done
     assert not result.success and result.knot_found != "overhand", result.reason
 
 
 class _NoWithdrawal(ExpertPolicy):
-    """The overhand programme with the left staying in its turn in action 2: the rest (the close on
-    the end, the set-down of action 3) as it is."""
+    """The overhand programme with the left staying in its turn: the rest (the close on the end,
+    action 2's grasp by the right, the set-down of action 3) as it is."""
 
     def reset(self, spec):
         super().reset(spec)
         stay = mo.START["left"]
-        moved = {"left_withdraw": stay, "hold": stay, "set_down": stay.moved(dz=-mo.SET_DOWN_M)}
         self.plan = [
-            replace(s, left=moved[s.label])
-            if isinstance(s, mo.Segment) and s.phase != "initial" and s.label in moved
-            else s
+            replace(s, left=stay) if isinstance(s, mo.Segment) and s.phase != "initial" else s
             for s in self.plan
         ]
 
 
 def test_the_set_down_alone_ties_no_knot(world, knotting_seed):
-    # action 3 lowers the hands with what they hold; without the withdrawal before it, no knot
+    # action 2 and 3 with the left still in its turn (no withdrawal): no knot
     rec = Recorder(_NoWithdrawal())
     result = run_trial(world, rec, TrialSpec("exp-stay", knot="overhand", pattern=1, seed=knotting_seed))
     phases = {c.phase for c in rec.commands if c.phase}
@@ -166,8 +164,10 @@ def test_the_set_down_alone_ties_no_knot(world, knotting_seed):
 
 def test_action_3_sets_the_knot_down_with_both_hands():
     segs = mo.overhand_segments()
-    withdrawn, last = segs[-3], segs[-1]
-    assert withdrawn.label == "left_withdraw" and last.phase == "action3"
+    labels = [s.label for s in segs]
+    assert labels.index("left_withdraw") < labels.index("right_close") < labels.index("set_down")
+    last = segs[-1]
+    assert last.label == "set_down" and last.phase == "action3" and segs[-2].phase == "action3"
     for side in ("left", "right"):
         before, after = getattr(segs[-2], side).pos, getattr(last, side).pos
         assert after[2] == pytest.approx(before[2] - mo.SET_DOWN_M)
@@ -207,3 +207,64 @@ def test_handcrafted_is_deterministic_for_a_seed(world):
     for a, b in zip(*runs, strict=True):
         assert a.phase == b.phase and a.done == b.done
         np.testing.assert_array_equal(a.targets, b.targets)
+
+
+# ------------------------------------------------------------------ action 2's proximity-guided grasp
+def _drive_expert(proximity_at_mm: float | None, grasps: bool, steps: int = 200):
+    """The expert's overhand fed synthetic observations (joints = its own last targets) and a still
+    rope hanging straight down below the left hand: the fingertip sensor answers 0.5 once the
+    right has crept ``proximity_at_mm`` (never with None); the right's close makes a grasp only if
+    ``grasps``. Returns the expert and the labels of the segments it played, one per step."""
+    expert = ExpertPolicy()
+    spec = TrialSpec("synthetic", knot="overhand", pattern=1, seed=0)
+    expert.reset(spec)
+    rope = np.zeros((85, 3), dtype=np.float32)
+    rope[:, :] = (0.45, 0.0, 0.71)  # lying on the table
+    rope[69:] = [(0.52, 0.15, z) for z in np.linspace(0.76, 1.0, 16)]
+    q = mo.solve(mo.START["left"], mo.START["right"], mo.HOOK_M, mo.CLOSED_M, rb.HOME_Q)
+    labels, proximity = [], 0.0
+    for step in range(steps):
+        seg = expert.player.segment if expert.player else None
+        label = seg.label if seg else ""
+        right_held = 70 if grasps and label in ("right_close", "hold", "set_down") else -1
+        expert.observe_state(
+            State("synthetic", step, 0.2 * step, rope_points_m=rope, grasped_link=[84, right_held])
+        )
+        proximity = (
+            0.5
+            if proximity_at_mm is not None
+            and label == "right_creep"
+            and expert.creep_m * 1000 >= proximity_at_mm
+            else 0.0
+        )
+        cmd = expert.act(Observation("synthetic", step, 0.2 * step, joints=q, proximity=proximity))
+        labels.append(expert.player.segment.label if expert.player.segment else "")
+        if cmd.done:
+            return expert, labels
+        q = cmd.targets
+    raise AssertionError(f"the expert did not finish in {steps} steps: {labels}")
+
+
+def test_action_2_creeps_until_the_proximity_sensor_sees_the_rope():
+    expert, labels = _drive_expert(proximity_at_mm=12.0, grasps=True)
+    # the sensor answers after two 6 mm creep steps: the creep stops there and the hand closes
+    assert labels.count("right_creep") == 2, labels
+    first_close = labels.index("right_centre")
+    assert labels[first_close - 1] == "right_creep"
+    assert "right_back_off" not in labels and labels[-1] == "set_down"
+    assert any("proximity 0.50 after 12 mm" in line for line in expert.log), expert.log
+
+
+def test_action_2_gives_up_the_creep_when_the_sensor_sees_nothing():
+    expert, labels = _drive_expert(proximity_at_mm=None, grasps=True)
+    limit = round((mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M) / mo.PROXIMITY_STEP_M)
+    assert labels.count("right_creep") == limit, labels
+
+
+def test_action_2_backs_off_and_tries_again_after_a_missed_grasp():
+    # the state says the right holds nothing after its close: it backs off and goes again, twice
+    # at most, then carries on with action 3 (the judge decides)
+    expert, labels = _drive_expert(proximity_at_mm=12.0, grasps=False)
+    assert labels.count("right_back_off") > 0
+    assert expert.right_retries == 2
+    assert labels[-1] == "set_down"

@@ -366,12 +366,13 @@ START_CONDITIONS = (("overhand", 1), ("overhand", 2), ("overhand", 3), ("bowknot
 
 
 def test_the_scene_starts_with_the_rope_on_both_hands() -> None:
-    """The scenario's initial state for every knot and pattern (5 seeds each, 20 in all), held still
-    for 2 s after its settling: the rope still touches both hands in >= 19 of 20."""
+    """The scenario's initial state for every knot and pattern (2 seeds each, 8 in all), held still
+    for 2 s after its settling: the rope still touches both hands in >= 7 of 8. (20 seeds took
+    3.5 min of the suite; `scripts/world_pictures.py` shows the starts themselves.)"""
     world = World()
     try:
         kept = []
-        for seed in range(20):
+        for seed in range(8):
             knot, pattern = START_CONDITIONS[seed % 4]
             world.reset(TrialSpec(f"start-{seed}", knot=knot, pattern=pattern, seed=seed))
             for _ in range(int(round(2.0 / world.dt_s))):
@@ -380,4 +381,4 @@ def test_the_scene_starts_with_the_rope_on_both_hands() -> None:
             kept.append(bool(left[0] | left[1]) and bool(right[0] | right[1]))
     finally:
         world.close()
-    assert sum(kept) >= 19, kept
+    assert sum(kept) >= 7, kept

@@ -1,8 +1,12 @@
 """The privileged expert: the programmes of :mod:`.motions` adapted to the privileged rope state.
 
-Overhand (the crossed start, docs/motions.md "Session 5"): the left closes on the end lying in its
-finger gap, and if the state says it holds nothing it opens and closes again (at most
-``GRASP_RETRIES`` times); then it withdraws from its turn. Bowknot: the Ian-knot programme with its
+Overhand (the crossed start, docs/motions.md "Sessions 5-7"): action 1, the left closes on the end
+lying in its finger gap (if the state says it holds nothing it opens and closes again, at most
+``GRASP_RETRIES`` times), then withdraws from its turn, which ties the knot; action 2, the right
+sheds the rope it held and takes the strand hanging below the knot: it reads where that strand is
+from the state, goes round behind it and creeps toward it, re-aimed at every control step, until
+its fingertip sensor sees the rope (closed on the proximity value), then closes, and backs off and
+tries again if the state says it missed; action 3, the set-down. Bowknot: the Ian-knot programme with its
 grasp points read from the rope's true link positions and the right hand's creep in action 2 closed
 on the proximity sensor (it ties nothing yet).
 
@@ -25,7 +29,9 @@ from . import motions as mo
 from .base import Policy
 
 RIGHT_TAIL_LINKS = 14  # the last links of the rope hang from the right hand as its tail
-GRASP_RETRIES = 2  # the overhand's close on the handed-over end is tried again this often
+GRASP_RETRIES = (
+    2  # an overhand grasp (the left's on the end, the right's in action 2) is tried again this often
+)
 LYING_BELOW_RIGHT_TCP_M = 0.10  # action 1 grabs the right tail this far below the right hand
 
 
@@ -51,10 +57,25 @@ class ExpertPolicy(Policy):
         self.creep_m = 0.0
         self.done = False
         self.retries = 0
+        self.right_retries = 0
+        self.hanging_link = -1
+        self._obs: Observation | None = None
         if spec.knot == "overhand":
-            segs = mo.overhand_segments(other_side=self.other_side)
-            # after the close and its hold: the grasp check (and retries) before the withdrawal
-            self.plan = [*segs[:3], self._check_left_grasp, *segs[3:]]
+            segs = mo.overhand_action1_segments(other_side=self.other_side)
+            left, right = segs[-1].left, segs[-1].right
+            # after the close and its hold: the grasp check (and retries) before the withdrawal;
+            # action 2 and 3 are built from the state as they are reached
+            self.plan = [
+                *segs[:3],
+                self._check_left_grasp,
+                segs[3],
+                *mo.right_shed_segments(left, right),
+                self._plan_hanging_approach,
+                self._hanging_creep,
+                self._plan_hanging_close,
+                self._check_right_grasp,
+                lambda: mo.set_down_segments(self.player.left, self.player.right),  # type: ignore[union-attr]
+            ]
             return
         # the programme: Segments, or callables that build segments from the state when reached
         self.plan: list[mo.Segment | Callable[[], list[mo.Segment]]] = [
@@ -83,11 +104,71 @@ class ExpertPolicy(Policy):
             self.log.append(f"left holds link {self.state.grasped_link[0]} after {self.retries} retries")
             return []
         self.retries += 1
-        left, right = self.player.left, self.player.right
+        left, right, right_open = self.player.left, self.player.right, self.player.opening[1]
         return [
-            mo.Segment("action1", left, right, mo.HOOK_M + 0.003, mo.HOOK_M, 1, "left_reopen"),
-            mo.Segment("action1", left, right, mo.CLOSED_M, mo.HOOK_M, 3, "left_close_again"),
+            mo.Segment("action1", left, right, mo.HOOK_M + 0.003, right_open, 1, "left_reopen"),
+            mo.Segment("action1", left, right, mo.CLOSED_M, right_open, 3, "left_close_again"),
             self._check_left_grasp,  # type: ignore[list-item]
+        ]
+
+    def _plan_hanging_approach(self) -> list[mo.Segment]:
+        """Action 2: go round behind the strand hanging below the knot (read from the state: of the
+        links near the end, the one nearest the grab height)."""
+        pts = self._rope()
+        assert self.player is not None
+        first = len(pts) - mo.HANGING_SEARCH_LINKS
+        near = pts[first:-2]
+        self.hanging_link = first + int(np.argmin(np.abs(near[:, 2] - mo.HANGING_GRAB_Z_M)))
+        self.creep_m = 0.0
+        self.log.append(f"hanging link {self.hanging_link} at {np.round(pts[self.hanging_link], 3)}")
+        return mo.hanging_approach_segments(self.player.left, pts[self.hanging_link])
+
+    def _hanging_creep(self) -> list[mo.Segment]:
+        """One control step of action 2's creep: the fingertip's ray aimed at the hanging link where
+        the state says it is now (it swings), one PROXIMITY_STEP_M nearer; over when the sensor
+        sees the rope, or after HANGING_BACK_M + HANGING_CREEP_SLACK_M."""
+        assert self.player is not None and self._obs is not None
+        if self._obs.proximity > 0.0 or self.creep_m >= mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M - 1e-9:
+            self.log.append(f"proximity {self._obs.proximity:.2f} after {self.creep_m * 1000:.0f} mm")
+            return []
+        self.creep_m += mo.PROXIMITY_STEP_M
+        pose = mo.hanging_pregrasp(self._rope()[self.hanging_link])
+        pose = pose.moved(dx=self.creep_m)
+        return [
+            mo.Segment("action2", self.player.left, pose, mo.CLOSED_M, mo.OPEN_M, 1, "right_creep"),
+            self._hanging_creep,  # type: ignore[list-item]
+        ]
+
+    def _plan_hanging_close(self) -> list[mo.Segment]:
+        assert self.player is not None
+        return mo.right_close_segments(self.player.left, self.player.right)
+
+    def _check_right_grasp(self) -> list[mo.Segment]:
+        """Action 2's close made no grasp (the state's grasped link is -1): open, back off along the
+        approach and go for the strand again (at most ``GRASP_RETRIES`` times)."""
+        assert self.state is not None and self.player is not None
+        held = self.state.grasped_link[1]
+        if held >= 0 or self.right_retries >= GRASP_RETRIES:
+            self.log.append(f"right holds link {held} after {self.right_retries} retries")
+            return []
+        self.right_retries += 1
+        left, right = self.player.left, self.player.right
+        back = right.moved(dx=-(mo.CENTRE_ADVANCE_M + mo.HANGING_BACK_M))
+        return [
+            mo.Segment("action2", left, right, mo.CLOSED_M, mo.OPEN_M, 1, "right_reopen"),
+            mo.Segment("action2", left, back, mo.CLOSED_M, mo.OPEN_M, 3, "right_back_off"),
+            self._plan_hanging_retry,  # type: ignore[list-item]
+        ]
+
+    def _plan_hanging_retry(self) -> list[mo.Segment]:
+        assert self.player is not None
+        self.creep_m = 0.0
+        pre = mo.hanging_pregrasp(self._rope()[self.hanging_link])
+        return [
+            mo.Segment("action2", self.player.left, pre, mo.CLOSED_M, mo.OPEN_M, 3, "right_behind"),
+            self._hanging_creep,  # type: ignore[list-item]
+            self._plan_hanging_close,  # type: ignore[list-item]
+            self._check_right_grasp,  # type: ignore[list-item]
         ]
 
     def _plan_left_grab(self) -> list[mo.Segment]:
@@ -145,6 +226,7 @@ class ExpertPolicy(Policy):
 
     def act(self, obs: Observation) -> Command:
         assert self.spec is not None
+        self._obs = obs
         if self.player is None:
             self.player = mo.SegmentPlayer(
                 obs.joints, mo.START["left"], mo.START["right"], (mo.HOOK_M, mo.HOOK_M)

@@ -1,9 +1,11 @@
 """The hand-crafted baseline (the paper's): the expert's key postures as FIXED joint targets.
 
 One programme per knot and overhand pattern, built once and played open loop: no state, no
-proximity feedback. The overhand is :func:`motions.overhand_segments` without the expert's grasp
-check and retries; the bowknot is the Ian-knot programme from the grasp points the expert finds in
-the nominal state (``motions.NOMINAL_GRABS``), action 2 advancing a fixed distance.
+proximity feedback. The overhand is :func:`motions.overhand_segments`: the expert's moves without
+its grasp checks and retries, action 2's grasp going for the hanging strand where it hangs in the
+nominal state (``motions.NOMINAL_HANGING_M``) and advancing a fixed distance instead of creeping on
+the sensor; the bowknot is the Ian-knot programme from the grasp points the expert finds in the
+nominal state (``motions.NOMINAL_GRABS``), action 2 advancing a fixed distance.
 Deterministic: the same spec gives the same commands.
 """
 
@@ -25,9 +27,8 @@ FIXED_CREEP_M = 0.03  # action 2's advance toward the hanging rope, as tuned on 
 def program(knot: str, pattern: int | None) -> tuple[tuple[str, np.ndarray], ...]:
     """The fixed (phase, 14 joint targets) sequence of a knot and pattern, from the start posture."""
     key = (knot, pattern if knot == "overhand" else None)
-    if key not in mo.NOMINAL_GRABS:
+    if key not in mo.NOMINAL_GRABS and not (knot == "overhand" and pattern in (1, 2, 3)):
         raise PolicyError(f"handcrafted: no programme for {key}")
-    grabs = mo.NOMINAL_GRABS[key]
     q0 = mo.solve(mo.START["left"], mo.START["right"], mo.HOOK_M, mo.HOOK_M, mo.rb.HOME_Q)
     player = mo.SegmentPlayer(q0, mo.START["left"], mo.START["right"], (mo.HOOK_M, mo.HOOK_M))
     out: list[tuple[str, np.ndarray]] = []
@@ -39,10 +40,12 @@ def program(knot: str, pattern: int | None) -> tuple[tuple[str, np.ndarray], ...
                 out.append((seg.phase, player.next_q()))
 
     if knot == "overhand":
-        play(mo.overhand_segments())
+        # the same for every pattern: the grasp points lie on the rope laid by the right hand
+        play(mo.overhand_segments(hanging=mo.NOMINAL_HANGING_M))
         for _, q in out:
             q.setflags(write=False)
         return tuple(out)
+    grabs = mo.NOMINAL_GRABS[key]
     play([mo.Segment("initial", mo.START["left"], mo.START["right"], mo.HOOK_M, mo.HOOK_M, 2, "hold")])
     play(mo.cross_segments())
     play(mo.left_grab_segments(np.array(grabs.lying_m), player.right))

@@ -148,52 +148,7 @@ class SegmentPlayer:
         return self.q.copy()
 
 
-# ------------------------------------------------------------------ the overhand programme (session 5)
-#: action 2's knotting move: the left tips its fingers this far down (past the ~-60 deg at which a
-#: set turn starts to slide) and rises a little, so its turn slides off the fingertips over the
-#: end it holds; the box holds the turn's other side back (docs/motions.md, "Session 5")
-WITHDRAW_PITCH_RAD = math.radians(-80.0)
-WITHDRAW_RISE_M = 0.02
-WITHDRAW_STEPS = 8
-#: action 3: both hands go down together this far, so the knot they hold comes to rest at the box
-#: before the judge lets go: released 12 cm higher it fell, and in the fall the end dropped back
-#: through the loose turn (of the knots read as the hands held them, lost once freed: 3 of 9
-#: development seeds without the set-down, 1 of 18 with it; docs/motions.md, "Session 6")
-SET_DOWN_M = 0.12
-SET_DOWN_STEPS = 8
-
-
-def overhand_segments(other_side: bool = False) -> list[Segment]:
-    """The overhand from the crossed start (the right hand holds the rope, its tail laid along the
-    left finger gap; it keeps holding throughout): action 1, the left closes on that end; action 2,
-    the left withdraws from its turn (fingers down, hand up), which slides the turn off the
-    fingertips over that end; action 3, both hands hold still, then go down together and set the
-    knot hanging between them down at the box, where the judge lets go and tugs.
-
-    ``other_side`` is the negative control: in action 2 the left pushes its fingers up and forward
-    instead, so its turn stays on the fingers and the end never passes through it."""
-    left, right = START["left"], START["right"]
-    if other_side:
-        out, label = left.moved(dx=0.03, dz=0.04, pitch_rad=math.radians(80.0)), "left_push_other_side"
-    else:
-        out, label = left.moved(dz=WITHDRAW_RISE_M, pitch_rad=WITHDRAW_PITCH_RAD), "left_withdraw"
-    down_left, down_right = out.moved(dz=-SET_DOWN_M), right.moved(dz=-SET_DOWN_M)
-    return [
-        Segment("initial", left, right, HOOK_M, CLOSED_M, 2, "hold"),
-        Segment("action1", left, right, CLOSED_M, CLOSED_M, 1, "left_close"),
-        Segment("action1", left, right, CLOSED_M, CLOSED_M, 4, "left_hold"),
-        Segment("action2", out, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, label),
-        Segment("action3", out, right, CLOSED_M, CLOSED_M, 2, "hold"),
-        Segment("action3", down_left, down_right, CLOSED_M, CLOSED_M, SET_DOWN_STEPS, "set_down"),
-    ]
-
-
-# ------------------------------------------------------------------ the Ian-knot programme (bowknot)
-#: fingers pitched up this much while they grab: steeper than the 38 deg at which the rope's turn
-#: slides toward the palm, so the turn lies at the finger base whatever the pattern (within reach)
-GRAB_PITCH_RAD = math.radians(40.0)
-#: fingers pitched down this much to let the turn slide off the fingertips over the grasped rope
-SHED_PITCH_RAD = math.radians(-50.0)
+# ------------------------------------------------------------------ gripper openings and the creep
 OPEN_M = 0.034  # open to take a rope in: wide enough for a 5 mm rope, below the 36 mm release
 CLOSED_M = 0.0  # commanded closed; the hand stops at the rope
 HOOK_M = 0.005  # the scenario's nearly-closed hook opening (the rope's diameter)
@@ -202,6 +157,142 @@ APPROACH_BACK_M = 0.07  # a grab starts this far behind the rope along the appro
 PROXIMITY_STEP_M = 0.006  # action 2 creeps forward this much per control step until the sensor sees the rope
 PROXIMITY_MAX_M = 0.10  # and gives up after this much
 CENTRE_ADVANCE_M = 0.018  # after the sensor's first touch: fingertip -> rope at the pads' centre
+
+
+# ------------------------------------------------------------------ the overhand programme (sessions 5-7)
+#: action 1's knotting move: the left, holding the end laid in its finger gap, tips its fingers this
+#: far down (past the ~-60 deg at which a set turn starts to slide) and rises a little, so its turn
+#: slides off the fingertips over the end it holds; the box holds the turn's other side back
+#: (docs/motions.md, "Session 5"). Straight down since session 7: -80 deg knotted 31 of 40
+#: development seeds, -90 deg 37 of 40 ("Session 7")
+WITHDRAW_PITCH_RAD = math.radians(-90.0)
+WITHDRAW_RISE_M = 0.02
+WITHDRAW_STEPS = 8
+#: action 2: the right lets go of the rope it has held since the start and sheds it as the left shed
+#: its turn (open, fingers tipped down, a little back and up): opened in place, the rope stayed
+#: draped over a finger and followed the hand (docs/motions.md, "Session 6")
+RIGHT_SHED_PITCH_RAD = math.radians(-80.0)
+RIGHT_SHED_STEPS = 6
+#: then, fingers level, it takes the strand that hangs below the knot at this height: the left arm,
+#: its fingers now pointing down, stands above its hand, which leaves room there (before the
+#: withdrawal, the left wrist hung where the strand is)
+HANGING_GRAB_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.16
+#: the strand below the knot is looked for among the links this close to the end (the left holds
+#: the end; the knot sits a few links below it)
+HANGING_SEARCH_LINKS = 16
+#: the fingertip starts this far behind the strand; the creep (proximity) stops where the sensor
+#: sees it, or gives up at this plus HANGING_CREEP_SLACK_M
+HANGING_BACK_M = 0.03
+HANGING_CREEP_SLACK_M = 0.03
+#: TCP -> fingertip along the approach (the sensor's ray starts at the fingertip)
+TIP_FROM_TCP_M = rb.GRIPPER.finger_length_m - 0.5 * rb.GRIPPER.pad_length_m
+#: action 3: both hands go down together this far, so the knot they hold comes to rest at the box
+#: before the judge lets go: released 12 cm higher it fell, and in the fall the end dropped back
+#: through the loose turn (of the knots read as the hands held them, lost once freed: 3 of 9
+#: development seeds without the set-down, 1 of 18 with it; docs/motions.md, "Session 6")
+SET_DOWN_M = 0.12
+SET_DOWN_STEPS = 8
+#: the strand below the knot in the nominal state (TrialSpec(randomise=False)), where the
+#: hand-crafted programme goes for it (the expert reads it from the state)
+NOMINAL_HANGING_M = (0.565, 0.03, HANGING_GRAB_Z_M)
+
+
+def overhand_action1_segments(other_side: bool = False) -> list[Segment]:
+    """The crossed start's knotting move (the right holds the rope, its tail laid along the left
+    finger gap): the left closes on that end, then withdraws from its turn (fingers down, hand up),
+    which slides the turn off the fingertips over the end.
+
+    ``other_side`` is the negative control: the left pushes its fingers up and forward instead, so
+    its turn stays on the fingers and the end never passes through it."""
+    left, right = START["left"], START["right"]
+    if other_side:
+        out, label = left.moved(dx=0.03, dz=0.04, pitch_rad=math.radians(80.0)), "left_push_other_side"
+    else:
+        out, label = left.moved(dz=WITHDRAW_RISE_M, pitch_rad=WITHDRAW_PITCH_RAD), "left_withdraw"
+    return [
+        Segment("initial", left, right, HOOK_M, CLOSED_M, 2, "hold"),
+        Segment("action1", left, right, CLOSED_M, CLOSED_M, 1, "left_close"),
+        Segment("action1", left, right, CLOSED_M, CLOSED_M, 4, "left_hold"),
+        Segment("action1", out, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, label),
+    ]
+
+
+def right_shed_segments(left: HandPose, right: HandPose) -> list[Segment]:
+    """Action 2 begins: the right opens and tips its fingers down, so the rope it held slides off."""
+    shed = right.moved(dx=-0.02, dz=0.03, pitch_rad=RIGHT_SHED_PITCH_RAD)
+    return [
+        Segment("action2", left, right, CLOSED_M, RELEASE_M, 2, "right_open"),
+        Segment("action2", left, shed, CLOSED_M, RELEASE_M, RIGHT_SHED_STEPS, "right_shed"),
+    ]
+
+
+def hanging_pregrasp(strand: np.ndarray) -> HandPose:
+    """The right TCP's pose with its fingers level (pointing +x) and its fingertip HANGING_BACK_M
+    behind a point of a hanging strand, at that point's height."""
+    x, y, z = (float(v) for v in strand)
+    return HandPose((x - TIP_FROM_TCP_M - HANGING_BACK_M, y, z), 0.0)
+
+
+def hanging_approach_segments(left: HandPose, strand: np.ndarray) -> list[Segment]:
+    """Action 2: the open right hand goes round behind the hanging strand (level, its own side
+    first, so it does not sweep through the rope) to :func:`hanging_pregrasp`."""
+    pre = hanging_pregrasp(strand)
+    around = HandPose((pre.pos[0] - 0.04, -0.02, pre.pos[2]), 0.0)
+    return [
+        Segment("action2", left, around, CLOSED_M, OPEN_M, 5, "right_around"),
+        Segment("action2", left, pre, CLOSED_M, OPEN_M, 4, "right_behind"),
+    ]
+
+
+def right_close_segments(left: HandPose, right: HandPose, advance_m: float = 0.0) -> list[Segment]:
+    """Action 2 ends: the right advances ``advance_m`` plus CENTRE_ADVANCE_M (fingertip -> the rope
+    at the pads' centre) along its level approach, then closes."""
+    at = right.moved(*(approach_vector(right.pitch_rad) * (advance_m + CENTRE_ADVANCE_M)))
+    return [
+        Segment("action2", left, at, CLOSED_M, OPEN_M, 3, "right_centre"),
+        Segment("action2", left, at, CLOSED_M, CLOSED_M, 3, "right_close"),
+    ]
+
+
+def set_down_segments(left: HandPose, right: HandPose) -> list[Segment]:
+    """Action 3: both hands hold still, then go down together and set the knot between them down at
+    the box, where the judge lets go and tugs. Nothing lets go before the judge."""
+    return [
+        Segment("action3", left, right, CLOSED_M, CLOSED_M, 2, "hold"),
+        Segment(
+            "action3",
+            left.moved(dz=-SET_DOWN_M),
+            right.moved(dz=-SET_DOWN_M),
+            CLOSED_M,
+            CLOSED_M,
+            SET_DOWN_STEPS,
+            "set_down",
+        ),
+    ]
+
+
+def overhand_segments(
+    other_side: bool = False, hanging: tuple[float, float, float] = NOMINAL_HANGING_M
+) -> list[Segment]:
+    """The whole overhand as fixed segments (the hand-crafted programme; the expert builds the same
+    moves from the state): action 1 (:func:`overhand_action1_segments`); action 2, the right sheds
+    the rope it held and takes the strand hanging below the knot at ``hanging``, advancing a fixed
+    HANGING_BACK_M where the expert creeps on the proximity sensor; action 3, the set-down."""
+    segs = overhand_action1_segments(other_side)
+    left, right = segs[-1].left, segs[-1].right
+    segs += right_shed_segments(left, right)
+    approach = hanging_approach_segments(left, np.asarray(hanging, dtype=float))
+    segs += approach
+    segs += right_close_segments(left, approach[-1].right, advance_m=HANGING_BACK_M)
+    return segs + set_down_segments(left, segs[-1].right)
+
+
+# ------------------------------------------------------------------ the Ian-knot programme (bowknot)
+#: fingers pitched up this much while they grab: steeper than the 38 deg at which the rope's turn
+#: slides toward the palm, so the turn lies at the finger base whatever the pattern (within reach)
+GRAB_PITCH_RAD = math.radians(40.0)
+#: fingers pitched down this much to let the turn slide off the fingertips over the grasped rope
+SHED_PITCH_RAD = math.radians(-50.0)
 
 
 @dataclass(frozen=True)
@@ -215,9 +306,6 @@ class GrabPoints:
 
 #: measured on the nominal state (TrialSpec(randomise=False)) with scripts/expert_dev.py --nominal-grabs
 NOMINAL_GRABS = {
-    ("overhand", 1): GrabPoints((0.455, -0.063, 0.82), (0.40, 0.10, 0.80)),
-    ("overhand", 2): GrabPoints((0.455, -0.063, 0.82), (0.40, 0.10, 0.80)),
-    ("overhand", 3): GrabPoints((0.455, -0.063, 0.82), (0.40, 0.10, 0.80)),
     ("bowknot", None): GrabPoints((0.455, -0.063, 0.80), (0.40, 0.10, 0.80)),
 }
 
