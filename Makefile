@@ -33,8 +33,10 @@ browser:
 	    { $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get update -qq >/dev/null 2>&1 && \
 	      $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get install -y -qq chromium >/dev/null; }; }
 
+# two worker processes (the suite's physics is CPU-bound, the machines have 2 cores); a test file
+# stays on one worker (its module fixtures, e.g. one World and its knot trials, run once)
 test: setup browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 demo: setup
 	$(BIN)/knotlab demo

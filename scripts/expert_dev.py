@@ -4,6 +4,7 @@
     python scripts/expert_dev.py --policy handcrafted --nominal
     python scripts/expert_dev.py --knot overhand --seeds 100-119 --rope white   # evaluation seeds
     python scripts/expert_dev.py --knot overhand --seeds 20009,20011 --trace    # where a knot is lost
+    python scripts/expert_dev.py --knot overhand --pattern 1 --action2-grasp    # session 7's variant
 
 Prints one key=value line per trial (judge's verdict, reason, wall time, the expert's own log and
 closest approach of the hands) and a table at the end. ``--trace`` adds the rope's knot type read at
@@ -79,7 +80,7 @@ def snapshots(args: argparse.Namespace) -> None:
 
     out = Path(args.snapshots)
     out.mkdir(parents=True, exist_ok=True)
-    world, policy = World(), ExpertPolicy()
+    world, policy = World(), ExpertPolicy(action2_grasp=args.action2_grasp)
     seeded = args.snap_seed is not None
     spec = TrialSpec(
         "snap",
@@ -99,13 +100,21 @@ def snapshots(args: argparse.Namespace) -> None:
             world.overview_image(240, 240, yaw_deg=0, pitch_deg=-15, distance_m=0.32, target=target)
         )
 
+    closing_seen = False
     while True:
         policy.observe_state(world.privileged_state())
         cmd: Command = policy.act(obs)
-        if cmd.phase or cmd.done:
+        seg = policy.player.segment if policy.player else None
+        # besides each phase's first step: the moment the right hand's close on the hanging strand
+        # begins (the sensor has seen it), action 2's grasp
+        closing = seg is not None and seg.label == "right_close" and not closing_seen
+        closing_seen = closing_seen or closing
+        if cmd.phase or cmd.done or closing:
             cam = Image.fromarray(obs.image).resize((240, 240), Image.NEAREST)
             ov = Image.fromarray(world.overview_image(320, 240))
-            tiles.append((cmd.phase or "end", cam, ov.crop((40, 0, 280, 240)), close_up()))
+            tiles.append(
+                (cmd.phase or ("end" if cmd.done else "grasp"), cam, ov.crop((40, 0, 280, 240)), close_up())
+            )
         if cmd.done:
             break
         obs = world.step(cmd)
@@ -124,7 +133,7 @@ def snapshots(args: argparse.Namespace) -> None:
         sheet.paste(cam, (240 * i, 0))
         sheet.paste(ov, (240 * i, 240))
         sheet.paste(near, (240 * i, 480))
-    name = out / f"motions_{args.knot}.png"
+    name = out / f"motions_{args.knot}{'_action2_grasp' if args.action2_grasp else ''}.png"
     sheet.save(name)
     print(f"saved={name} phases={[t[0] for t in tiles]} judge={result.knot_found} success={result.success}")
 
@@ -143,6 +152,11 @@ def main() -> None:
         help="the knot read at each step of actions 1-3 and at the judge's readings",
     )
     ap.add_argument(
+        "--action2-grasp",
+        action="store_true",
+        help="the expert's overhand variant with the right's proximity-guided grasp in action 2",
+    )
+    ap.add_argument(
         "--snapshots", metavar="DIR", help="save camera + overview at each phase's start as DIR/motions_*.png"
     )
     ap.add_argument(
@@ -156,7 +170,8 @@ def main() -> None:
     seeds = [0] if args.nominal else seed_range(args.seeds)
     world = World()
     policy = Recording(
-        ExpertPolicy() if args.policy == "expert" else HandcraftedPolicy(), world if args.trace else None
+        ExpertPolicy(action2_grasp=args.action2_grasp) if args.policy == "expert" else HandcraftedPolicy(),
+        world if args.trace else None,
     )
     wins, rows = 0, []
     for seed in seeds:

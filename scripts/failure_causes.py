@@ -13,8 +13,9 @@ after the tug. Each failed trial is put in the first class that fits:
 - other: anything else (an error, an unreadable rope).
 
 Beside the classes, from the sim's events (records written since session 7 keep them): "action-2
-grasp missed", the trials (failed or not) in which the right hand made no grasp after action 2
-began, the paper's main failure ("-" where a file's records carry no events).
+grasp missed", the trials (failed or not) in which the right hand let go of its rope in action 2
+and made no grasp after it, the paper's main failure ("-" where no record has such a grasp: no
+events recorded, or the shipped overhand, whose right keeps the rope it holds from the start).
 
 Prints one Markdown row per file.
 """
@@ -53,13 +54,24 @@ def cause(record: dict) -> str:
 
 
 def action2_grasp(record: dict) -> str | None:
-    """'made', 'missed' or None (no events recorded, or action 2 never began) for one record."""
+    """'made', 'missed' or None for one record: None when no events were recorded, action 2 never
+    began or the right never let go of its rope in it (the shipped overhand: nothing to grasp)."""
     events = record.get("events")
     if not events:
         return None
     began = [e["step"] for e in events if e["kind"] == "phase" and e["name"] == "action2"]
     if not began:
         return None
+    let_go = [
+        e
+        for e in events
+        if e["kind"] == "grasp"
+        and e["name"] == "released"
+        and e["detail"].get("side") == "right"
+        and e["step"] >= began[0]
+    ]
+    if not let_go:
+        return None  # the right kept the rope it held from the start: no grasp in action 2
     made = [
         e
         for e in events

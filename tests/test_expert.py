@@ -132,17 +132,16 @@ def test_expert_keeps_the_hands_apart(overhand_run):
 
 
 def test_the_withdrawal_cut_short_ties_no_knot(world, knotting_seed):
-    # the judge after the first step of action 1's withdrawal (the close and its hold take 5): the
-    # turn is still on the fingers, the end not through it
-    rec = Recorder(ExpertPolicy(), stop_in_phase="action1", stop_after=6)
+    # the judge after one step of action 2: the turn is still on the fingers, the end not through it
+    rec = Recorder(ExpertPolicy(), stop_in_phase="action2", stop_after=1)
     result = run_trial(world, rec, TrialSpec("exp-cut", knot="overhand", pattern=1, seed=knotting_seed))
     assert rec.commands[-1].done
     assert not result.success and result.knot_found != "overhand", result.reason
 
 
 class _NoWithdrawal(ExpertPolicy):
-    """The overhand programme with the left staying in its turn: the rest (the close on the end,
-    action 2's grasp by the right, the set-down of action 3) as it is."""
+    """The overhand programme with the left staying in its turn in action 2: the rest (the close on
+    the end, the set-down of action 3) as it is."""
 
     def reset(self, spec):
         super().reset(spec)
@@ -154,7 +153,7 @@ class _NoWithdrawal(ExpertPolicy):
 
 
 def test_the_set_down_alone_ties_no_knot(world, knotting_seed):
-    # action 2 and 3 with the left still in its turn (no withdrawal): no knot
+    # action 3 lowers the hands with what they hold; without the withdrawal before it, no knot
     rec = Recorder(_NoWithdrawal())
     result = run_trial(world, rec, TrialSpec("exp-stay", knot="overhand", pattern=1, seed=knotting_seed))
     phases = {c.phase for c in rec.commands if c.phase}
@@ -162,10 +161,14 @@ def test_the_set_down_alone_ties_no_knot(world, knotting_seed):
     assert not result.success and result.knot_found != "overhand", result.reason
 
 
-def test_action_3_sets_the_knot_down_with_both_hands():
-    segs = mo.overhand_segments()
+@pytest.mark.parametrize("action2_grasp", [False, True])
+def test_action_3_sets_the_knot_down_with_both_hands(action2_grasp):
+    segs = mo.overhand_segments(action2_grasp=action2_grasp)
     labels = [s.label for s in segs]
-    assert labels.index("left_withdraw") < labels.index("right_close") < labels.index("set_down")
+    withdraw = segs[labels.index("left_withdraw")]
+    assert withdraw.phase == ("action1" if action2_grasp else "action2")
+    if action2_grasp:
+        assert labels.index("left_withdraw") < labels.index("right_close") < labels.index("set_down")
     last = segs[-1]
     assert last.label == "set_down" and last.phase == "action3" and segs[-2].phase == "action3"
     for side in ("left", "right"):
@@ -210,12 +213,13 @@ def test_handcrafted_is_deterministic_for_a_seed(world):
 
 
 # ------------------------------------------------------------------ action 2's proximity-guided grasp
+# (the variant ExpertPolicy(action2_grasp=True), session 7: measured, not adopted, docs/motions.md)
 def _drive_expert(proximity_at_mm: float | None, grasps: bool, steps: int = 200):
     """The expert's overhand fed synthetic observations (joints = its own last targets) and a still
     rope hanging straight down below the left hand: the fingertip sensor answers 0.5 once the
     right has crept ``proximity_at_mm`` (never with None); the right's close makes a grasp only if
     ``grasps``. Returns the expert and the labels of the segments it played, one per step."""
-    expert = ExpertPolicy()
+    expert = ExpertPolicy(action2_grasp=True)
     spec = TrialSpec("synthetic", knot="overhand", pattern=1, seed=0)
     expert.reset(spec)
     rope = np.zeros((85, 3), dtype=np.float32)
@@ -268,3 +272,23 @@ def test_action_2_backs_off_and_tries_again_after_a_missed_grasp():
     assert labels.count("right_back_off") > 0
     assert expert.right_retries == 2
     assert labels[-1] == "set_down"
+
+
+def test_the_action_2_grasp_takes_the_strand_below_the_knot(world):
+    # real physics, two development seeds: the right sheds its rope and then holds a link of the
+    # strand hanging below the knot (a grasp made after action 2 began); 12 of 12 on the reference
+    # machine, >= 1 of 2 asserted
+    taken = []
+    for seed in (20003, 20005):
+        events: list = []
+        expert = ExpertPolicy(action2_grasp=True)
+        spec = TrialSpec(f"exp-grasp-{seed}", knot="overhand", pattern=1, seed=seed)
+        run_trial(world, expert, spec, events=events)
+        began = next(e.step for e in events if e.kind == "phase" and e.name == "action2")
+        made = [
+            e.detail["link"]
+            for e in events
+            if e.kind == "grasp" and e.name == "made" and e.detail.get("side") == "right" and e.step >= began
+        ]
+        taken.append(bool(made) and made[-1] >= 85 - mo.HANGING_SEARCH_LINKS - 2)
+    assert sum(taken) >= 1, taken

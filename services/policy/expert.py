@@ -2,11 +2,13 @@
 
 Overhand (the crossed start, docs/motions.md "Sessions 5-7"): action 1, the left closes on the end
 lying in its finger gap (if the state says it holds nothing it opens and closes again, at most
-``GRASP_RETRIES`` times), then withdraws from its turn, which ties the knot; action 2, the right
-sheds the rope it held and takes the strand hanging below the knot: it reads where that strand is
-from the state, goes round behind it and creeps toward it, re-aimed at every control step, until
-its fingertip sensor sees the rope (closed on the proximity value), then closes, and backs off and
-tries again if the state says it missed; action 3, the set-down. Bowknot: the Ian-knot programme with its
+``GRASP_RETRIES`` times); action 2, it withdraws from its turn, which ties the knot; action 3, the
+set-down. With ``action2_grasp`` (session 7's variant, not adopted) the withdrawal ends action 1
+and action 2 is the paper's grasp: the right sheds the rope it held and takes the strand hanging
+below the knot; it reads where that strand is from the state, goes round behind it and creeps
+toward it, re-aimed at every control step, until its fingertip sensor sees the rope (closed on
+the proximity value), then closes, and backs off and tries again if the state says it missed.
+Bowknot: the Ian-knot programme with its
 grasp points read from the rope's true link positions and the right hand's creep in action 2 closed
 on the proximity sensor (it ties nothing yet).
 
@@ -41,9 +43,14 @@ class ExpertPolicy(Policy):
     name = "expert"
     privileged = True
 
-    def __init__(self, safety_m: float = mo.SAFETY_CLEARANCE_M, other_side: bool = False):
+    def __init__(
+        self, safety_m: float = mo.SAFETY_CLEARANCE_M, other_side: bool = False, action2_grasp: bool = False
+    ):
         self.safety_m = safety_m
         self.other_side = other_side  # the negative control: the rope passes the loop from the other side
+        # the overhand's variant with the right's proximity-guided grasp in action 2 (session 7,
+        # measured, not adopted: docs/motions.md)
+        self.action2_grasp = action2_grasp
         self.spec: TrialSpec | None = None
 
     def reset(self, spec: TrialSpec) -> None:
@@ -61,21 +68,20 @@ class ExpertPolicy(Policy):
         self.hanging_link = -1
         self._obs: Observation | None = None
         if spec.knot == "overhand":
-            segs = mo.overhand_action1_segments(other_side=self.other_side)
+            segs = mo.overhand_knot_segments(self.other_side, "action1" if self.action2_grasp else "action2")
             left, right = segs[-1].left, segs[-1].right
             # after the close and its hold: the grasp check (and retries) before the withdrawal;
-            # action 2 and 3 are built from the state as they are reached
-            self.plan = [
-                *segs[:3],
-                self._check_left_grasp,
-                segs[3],
-                *mo.right_shed_segments(left, right),
-                self._plan_hanging_approach,
-                self._hanging_creep,
-                self._plan_hanging_close,
-                self._check_right_grasp,
-                lambda: mo.set_down_segments(self.player.left, self.player.right),  # type: ignore[union-attr]
-            ]
+            # what follows is built from the state as it is reached
+            self.plan = [*segs[:3], self._check_left_grasp, segs[3]]
+            if self.action2_grasp:
+                self.plan += [
+                    *mo.right_shed_segments(left, right),
+                    self._plan_hanging_approach,
+                    self._hanging_creep,
+                    self._plan_hanging_close,
+                    self._check_right_grasp,
+                ]
+            self.plan.append(lambda: mo.set_down_segments(self.player.left, self.player.right))  # type: ignore[union-attr]
             return
         # the programme: Segments, or callables that build segments from the state when reached
         self.plan: list[mo.Segment | Callable[[], list[mo.Segment]]] = [

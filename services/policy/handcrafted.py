@@ -2,10 +2,8 @@
 
 One programme per knot and overhand pattern, built once and played open loop: no state, no
 proximity feedback. The overhand is :func:`motions.overhand_segments`: the expert's moves without
-its grasp checks and retries, action 2's grasp going for the hanging strand where it hangs in the
-nominal state (``motions.NOMINAL_HANGING_M``) and advancing a fixed distance instead of creeping on
-the sensor; the bowknot is the Ian-knot programme from the grasp points the expert finds in the
-nominal state (``motions.NOMINAL_GRABS``), action 2 advancing a fixed distance.
+its grasp check and retries; the bowknot is the Ian-knot programme from the grasp points the expert
+finds in the nominal state (``motions.NOMINAL_GRABS``), action 2 advancing a fixed distance.
 Deterministic: the same spec gives the same commands.
 """
 
@@ -41,7 +39,7 @@ def program(knot: str, pattern: int | None) -> tuple[tuple[str, np.ndarray], ...
 
     if knot == "overhand":
         # the same for every pattern: the grasp points lie on the rope laid by the right hand
-        play(mo.overhand_segments(hanging=mo.NOMINAL_HANGING_M))
+        play(mo.overhand_segments())
         for _, q in out:
             q.setflags(write=False)
         return tuple(out)

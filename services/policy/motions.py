@@ -160,7 +160,7 @@ CENTRE_ADVANCE_M = 0.018  # after the sensor's first touch: fingertip -> rope at
 
 
 # ------------------------------------------------------------------ the overhand programme (sessions 5-7)
-#: action 1's knotting move: the left, holding the end laid in its finger gap, tips its fingers this
+#: the knotting move: the left, holding the end laid in its finger gap, tips its fingers this
 #: far down (past the ~-60 deg at which a set turn starts to slide) and rises a little, so its turn
 #: slides off the fingertips over the end it holds; the box holds the turn's other side back
 #: (docs/motions.md, "Session 5"). Straight down since session 7: -80 deg knotted 31 of 40
@@ -168,7 +168,8 @@ CENTRE_ADVANCE_M = 0.018  # after the sensor's first touch: fingertip -> rope at
 WITHDRAW_PITCH_RAD = math.radians(-90.0)
 WITHDRAW_RISE_M = 0.02
 WITHDRAW_STEPS = 8
-#: action 2: the right lets go of the rope it has held since the start and sheds it as the left shed
+#: the action-2 grasp variant (session 7, not adopted): the right lets go of the rope it has held
+#: since the start and sheds it as the left shed
 #: its turn (open, fingers tipped down, a little back and up): opened in place, the rope stayed
 #: draped over a finger and followed the hand (docs/motions.md, "Session 6")
 RIGHT_SHED_PITCH_RAD = math.radians(-80.0)
@@ -197,10 +198,11 @@ SET_DOWN_STEPS = 8
 NOMINAL_HANGING_M = (0.565, 0.03, HANGING_GRAB_Z_M)
 
 
-def overhand_action1_segments(other_side: bool = False) -> list[Segment]:
+def overhand_knot_segments(other_side: bool = False, withdraw_phase: str = "action2") -> list[Segment]:
     """The crossed start's knotting move (the right holds the rope, its tail laid along the left
-    finger gap): the left closes on that end, then withdraws from its turn (fingers down, hand up),
-    which slides the turn off the fingertips over the end.
+    finger gap): action 1, the left closes on that end; then (``withdraw_phase``: action 2 in the
+    shipped procedure, action 1 where action 2 is the right's grasp) it withdraws from its turn
+    (fingers down, hand up), which slides the turn off the fingertips over the end.
 
     ``other_side`` is the negative control: the left pushes its fingers up and forward instead, so
     its turn stays on the fingers and the end never passes through it."""
@@ -213,7 +215,7 @@ def overhand_action1_segments(other_side: bool = False) -> list[Segment]:
         Segment("initial", left, right, HOOK_M, CLOSED_M, 2, "hold"),
         Segment("action1", left, right, CLOSED_M, CLOSED_M, 1, "left_close"),
         Segment("action1", left, right, CLOSED_M, CLOSED_M, 4, "left_hold"),
-        Segment("action1", out, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, label),
+        Segment(withdraw_phase, out, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, label),
     ]
 
 
@@ -272,14 +274,23 @@ def set_down_segments(left: HandPose, right: HandPose) -> list[Segment]:
 
 
 def overhand_segments(
-    other_side: bool = False, hanging: tuple[float, float, float] = NOMINAL_HANGING_M
+    other_side: bool = False,
+    action2_grasp: bool = False,
+    hanging: tuple[float, float, float] = NOMINAL_HANGING_M,
 ) -> list[Segment]:
     """The whole overhand as fixed segments (the hand-crafted programme; the expert builds the same
-    moves from the state): action 1 (:func:`overhand_action1_segments`); action 2, the right sheds
-    the rope it held and takes the strand hanging below the knot at ``hanging``, advancing a fixed
+    moves from the state).
+
+    Shipped (``action2_grasp`` False, session 6's procedure with the withdrawal straight down):
+    action 1 the left's close, action 2 its withdrawal, action 3 the set-down, the right holding
+    the rope it held from the start throughout. With ``action2_grasp`` (session 7, measured and not
+    adopted: docs/motions.md): the withdrawal in action 1; action 2, the right sheds the rope it
+    held and takes the strand hanging below the knot at ``hanging``, advancing a fixed
     HANGING_BACK_M where the expert creeps on the proximity sensor; action 3, the set-down."""
-    segs = overhand_action1_segments(other_side)
+    segs = overhand_knot_segments(other_side, "action1" if action2_grasp else "action2")
     left, right = segs[-1].left, segs[-1].right
+    if not action2_grasp:
+        return segs + set_down_segments(left, right)
     segs += right_shed_segments(left, right)
     approach = hanging_approach_segments(left, np.asarray(hanging, dtype=float))
     segs += approach
