@@ -62,24 +62,18 @@ def action2_grasp(record: dict) -> str | None:
     began = [e["step"] for e in events if e["kind"] == "phase" and e["name"] == "action2"]
     if not began:
         return None
-    let_go = [
-        e
-        for e in events
-        if e["kind"] == "grasp"
-        and e["name"] == "released"
-        and e["detail"].get("side") == "right"
-        and e["step"] >= began[0]
-    ]
-    if not let_go:
+
+    def right_grasps(name: str) -> list[dict]:
+        return [
+            e
+            for e in events
+            if e["kind"] == "grasp" and e["name"] == name and e["detail"].get("side") == "right"
+            if e["step"] >= began[0]
+        ]
+
+    if not right_grasps("released"):
         return None  # the right kept the rope it held from the start: no grasp in action 2
-    made = [
-        e
-        for e in events
-        if e["kind"] == "grasp"
-        and e["name"] == "made"
-        and e["detail"].get("side") == "right"
-        and e["step"] >= began[0]
-    ]
+    made = right_grasps("made")
     return "made" if made else "missed"
 
 

@@ -52,6 +52,8 @@ def test_eval_writes_records_resumes_and_workers_agree(tmp_path: Path) -> None:
         assert {"spec", "seed", "success", "judge", "steps", "wall_s"} <= set(r)
         assert r["steps"] == 3 and r["success"] is False and r["spec"]["rope"] == "white"
         assert r["judge"]["knot_found"] == "none"
+        # the sim's events travel with the record (the failure causes are counted from them)
+        assert [e["name"] for e in r["events"] if e["kind"] == "phase"][:1] == ["initial"]
     # resume: the two recorded seeds are kept as they are, only seed 102 runs
     again = knotlab(*common, "--trials", "3", "--out", str(out))
     assert again.returncode == 0, again.stderr
