@@ -33,10 +33,10 @@ browser:
 	    { $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get update -qq >/dev/null 2>&1 && \
 	      $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get install -y -qq chromium >/dev/null; }; }
 
-# two worker processes (the suite's physics is CPU-bound, the machines have 2 cores); a test file
-# stays on one worker (its module fixtures, e.g. one World and its knot trials, run once)
+# one process: with two pytest-xdist workers the suite took 10 min instead of ~23, but the
+# Foxglove live-view test then failed on a loaded machine (session 7, docs/benchmarks.md)
 test: setup browser
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q
 
 demo: setup
 	$(BIN)/knotlab demo
