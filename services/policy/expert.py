@@ -31,9 +31,8 @@ from . import motions as mo
 from .base import Policy
 
 RIGHT_TAIL_LINKS = 14  # the last links of the rope hang from the right hand as its tail
-GRASP_RETRIES = (
-    2  # an overhand grasp (the left's on the end, the right's in action 2) is tried again this often
-)
+#: an overhand grasp (the left's on the end, the right's in action 2) is tried again this often
+GRASP_RETRIES = 2
 LYING_BELOW_RIGHT_TCP_M = 0.10  # action 1 grabs the right tail this far below the right hand
 
 
@@ -77,7 +76,7 @@ class ExpertPolicy(Policy):
                 self.plan += [
                     *mo.right_shed_segments(left, right),
                     self._plan_hanging_approach,
-                    self._hanging_creep,
+                    self._creep(self._hanging_aim, mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M),
                     self._plan_hanging_close,
                     self._check_right_grasp,
                 ]
@@ -90,7 +89,7 @@ class ExpertPolicy(Policy):
             self._plan_left_grab,
             lambda: [mo.shed_segment(self.player.left, self.player.right, self.other_side)],  # type: ignore[union-attr]
             self._plan_right_reach,
-            "creep",  # type: ignore[list-item]
+            self._creep(None, mo.PROXIMITY_MAX_M),
             self._plan_right_close,
             lambda: mo.pull_apart_segments(self.player.left, self.player.right),  # type: ignore[union-attr]
         ]
@@ -125,25 +124,41 @@ class ExpertPolicy(Policy):
         first = len(pts) - mo.HANGING_SEARCH_LINKS
         near = pts[first:-2]
         self.hanging_link = first + int(np.argmin(np.abs(near[:, 2] - mo.HANGING_GRAB_Z_M)))
-        self.creep_m = 0.0
         self.log.append(f"hanging link {self.hanging_link} at {np.round(pts[self.hanging_link], 3)}")
         return mo.hanging_approach_segments(self.player.left, pts[self.hanging_link])
 
-    def _hanging_creep(self) -> list[mo.Segment]:
-        """One control step of action 2's creep: the fingertip's ray aimed at the hanging link where
-        the state says it is now (it swings), one PROXIMITY_STEP_M nearer; over when the sensor
-        sees the rope, or after HANGING_BACK_M + HANGING_CREEP_SLACK_M."""
-        assert self.player is not None and self._obs is not None
-        if self._obs.proximity > 0.0 or self.creep_m >= mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M - 1e-9:
-            self.log.append(f"proximity {self._obs.proximity:.2f} after {self.creep_m * 1000:.0f} mm")
-            return []
-        self.creep_m += mo.PROXIMITY_STEP_M
-        pose = mo.hanging_pregrasp(self._rope()[self.hanging_link])
-        pose = pose.moved(dx=self.creep_m)
-        return [
-            mo.Segment("action2", self.player.left, pose, mo.CLOSED_M, mo.OPEN_M, 1, "right_creep"),
-            self._hanging_creep,  # type: ignore[list-item]
-        ]
+    def _hanging_aim(self) -> mo.HandPose:
+        """Where the creep toward the hanging strand starts from, re-read at every step: behind the
+        link where the state says it is now (it swings)."""
+        return mo.hanging_pregrasp(self._rope()[self.hanging_link])
+
+    def _creep(self, aim: Callable[[], mo.HandPose] | None, limit_m: float) -> Callable[[], list[mo.Segment]]:
+        """A plan item, action 2's creep: one PROXIMITY_STEP_M a control step along the right's
+        approach, over when the fingertip sensor sees the rope or after ``limit_m``. From where the
+        hand is when it begins, in a straight line; with ``aim``, from the pose it gives at every
+        step (the ray re-aimed at the rope)."""
+        limit_steps = round(limit_m / mo.PROXIMITY_STEP_M)
+        start: list[mo.HandPose] = []
+
+        def step() -> list[mo.Segment]:
+            assert self.player is not None and self._obs is not None
+            if not start:
+                start.append(self.player.right)
+                self.creep_m = 0.0
+            done = round(self.creep_m / mo.PROXIMITY_STEP_M)
+            if self._obs.proximity > 0.0 or done >= limit_steps:
+                self.log.append(f"proximity {self._obs.proximity:.2f} after {self.creep_m * 1000:.0f} mm")
+                return []
+            self.creep_m = (done + 1) * mo.PROXIMITY_STEP_M
+            base = aim() if aim is not None else start[0]
+            pose = base.moved(*(mo.approach_vector(base.pitch_rad) * self.creep_m))
+            left_open, right_open = self.player.opening
+            return [
+                mo.Segment("action2", self.player.left, pose, left_open, right_open, 1, "right_creep"),
+                step,  # type: ignore[list-item]
+            ]
+
+        return step
 
     def _plan_hanging_close(self) -> list[mo.Segment]:
         assert self.player is not None
@@ -168,11 +183,11 @@ class ExpertPolicy(Policy):
 
     def _plan_hanging_retry(self) -> list[mo.Segment]:
         assert self.player is not None
-        self.creep_m = 0.0
-        pre = mo.hanging_pregrasp(self._rope()[self.hanging_link])
         return [
-            mo.Segment("action2", self.player.left, pre, mo.CLOSED_M, mo.OPEN_M, 3, "right_behind"),
-            self._hanging_creep,  # type: ignore[list-item]
+            mo.Segment(
+                "action2", self.player.left, self._hanging_aim(), mo.CLOSED_M, mo.OPEN_M, 3, "right_behind"
+            ),
+            self._creep(self._hanging_aim, mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M),  # type: ignore[list-item]
             self._plan_hanging_close,  # type: ignore[list-item]
             self._check_right_grasp,  # type: ignore[list-item]
         ]
@@ -218,10 +233,6 @@ class ExpertPolicy(Policy):
         assert self.player is not None
         while self.plan:
             item = self.plan.pop(0)
-            if item == "creep":
-                self.creep_m = 0.0
-                self._creeping = True
-                return True
             segs = item() if callable(item) else [item]
             if not segs:
                 continue
@@ -237,28 +248,8 @@ class ExpertPolicy(Policy):
             self.player = mo.SegmentPlayer(
                 obs.joints, mo.START["left"], mo.START["right"], (mo.HOOK_M, mo.HOOK_M)
             )
-            self._creeping = False
         pl = self.player
-        if getattr(self, "_creeping", False):
-            # action 2: creep along the approach axis until the fingertip sensor sees the rope
-            if obs.proximity > 0.0 or self.creep_m >= mo.PROXIMITY_MAX_M:
-                self.log.append(f"proximity {obs.proximity:.2f} after {self.creep_m * 1000:.0f} mm")
-                self._creeping = False
-            else:
-                a = mo.approach_vector(pl.right.pitch_rad)
-                pl.start(
-                    mo.Segment(
-                        "action2",
-                        pl.left,
-                        pl.right.moved(*(a * mo.PROXIMITY_STEP_M)),
-                        pl.opening[0],
-                        pl.opening[1],
-                        1,
-                        "creep",
-                    )
-                )
-                self.creep_m += mo.PROXIMITY_STEP_M
-        if not pl.busy and not getattr(self, "_creeping", False) and not self._next_segment(obs):
+        if not pl.busy and not self._next_segment(obs):
             return Command(obs.trial_id, obs.step, pl.q.copy(), done=True)
         previous = pl.q.copy()
         q = pl.next_q()

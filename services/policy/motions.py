@@ -181,20 +181,21 @@ HANGING_GRAB_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.16
 #: the strand below the knot is looked for among the links this close to the end (the left holds
 #: the end; the knot sits a few links below it)
 HANGING_SEARCH_LINKS = 16
-#: the fingertip starts this far behind the strand; the creep (proximity) stops where the sensor
-#: sees it, or gives up at this plus HANGING_CREEP_SLACK_M
-HANGING_BACK_M = 0.03
-HANGING_CREEP_SLACK_M = 0.03
+#: the fingertip starts this far behind the strand's centre; the creep (proximity) stops where the
+#: sensor sees it, or gives up at this plus HANGING_CREEP_SLACK_M
+HANGING_BACK_M = 0.04
+HANGING_CREEP_SLACK_M = 0.02
 #: TCP -> fingertip along the approach (the sensor's ray starts at the fingertip)
-TIP_FROM_TCP_M = rb.GRIPPER.finger_length_m - 0.5 * rb.GRIPPER.pad_length_m
+TIP_FROM_TCP_M = rb.GRIPPER.fingertip_offset_m - rb.GRIPPER.tcp_offset_m
 #: action 3: both hands go down together this far, so the knot they hold comes to rest at the box
 #: before the judge lets go: released 12 cm higher it fell, and in the fall the end dropped back
 #: through the loose turn (of the knots read as the hands held them, lost once freed: 3 of 9
 #: development seeds without the set-down, 1 of 18 with it; docs/motions.md, "Session 6")
 SET_DOWN_M = 0.12
 SET_DOWN_STEPS = 8
-#: the strand below the knot in the nominal state (TrialSpec(randomise=False)), where the
-#: hand-crafted programme goes for it (the expert reads it from the state)
+#: the strand below the knot in the nominal state (TrialSpec(randomise=False); the expert's log of
+#: `scripts/expert_dev.py --nominal --pattern 1 --action2-grasp`): where the variant's fixed
+#: programme goes for it (the expert reads it from the state)
 NOMINAL_HANGING_M = (0.565, 0.03, HANGING_GRAB_Z_M)
 
 
@@ -383,8 +384,7 @@ def right_reach_segments(left: HandPose, hanging: np.ndarray) -> list[Segment]:
     """Action 2, second half (start): the right gripper opens and goes behind the hanging rope,
     fingertip toward it; the creep toward it is closed-loop (proximity) in the expert."""
     a = approach_vector(START_PITCH_RAD)
-    tip = rb.GRIPPER.finger_length_m - 0.5 * rb.GRIPPER.pad_length_m  # TCP -> fingertip along the approach
-    behind = HandPose(tuple(float(v) for v in hanging - a * (tip + 0.03)), START_PITCH_RAD)  # type: ignore[arg-type]
+    behind = HandPose(tuple(float(v) for v in hanging - a * (TIP_FROM_TCP_M + 0.03)), START_PITCH_RAD)  # type: ignore[arg-type]
     return [Segment("action2", left, behind, CLOSED_M, OPEN_M, 6, "right_behind")]
 
 
