@@ -173,8 +173,13 @@ def test_action_3_sets_the_knot_down_with_both_hands(action2_grasp):
     assert last.label == "set_down" and last.phase == "action3" and segs[-2].phase == "action3"
     for side in ("left", "right"):
         before, after = getattr(segs[-2], side).pos, getattr(last, side).pos
-        assert after[2] == pytest.approx(before[2] - mo.SET_DOWN_M)
         assert after[:2] == pytest.approx(before[:2])
+        assert after[2] < before[2]
+    # the right lower than the left (the turn slides down the strand away from the end), levelled
+    assert last.left.pos[2] == pytest.approx(segs[-2].left.pos[2] - mo.SET_DOWN_LEFT_M)
+    assert last.right.pos[2] == pytest.approx(mo.SET_DOWN_RIGHT_Z_M)
+    assert last.right.pos[2] < last.left.pos[2]
+    assert last.right.pitch_rad == pytest.approx(mo.SET_DOWN_RIGHT_PITCH_RAD)
     assert last.left_open_m == last.right_open_m == mo.CLOSED_M  # nothing lets go before the judge
 
 

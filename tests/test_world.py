@@ -136,6 +136,50 @@ def test_the_overhand_starts_crossed_the_right_holding_the_left_with_the_end(wor
     assert 0.017 < along < g.finger_length_m, along
 
 
+def _knot_with_the_end_pushed_through_the_left_turn(world: World) -> str:
+    """Geometry only: the rope as it lies, its end carried on 7 cm toward the left palm (through the
+    turn round the fingers), read as a knot: what the withdrawal makes of this start."""
+    from knotlab.topology import analyse
+
+    q = world._servo
+    approach = rb.fk("left", q[rb.arm_slice("left")], "tcp")[:3, 2]
+    c = world.rope.centreline()
+    pushed = np.array([c[-1] - approach * d for d in np.linspace(0.01, 0.07, 6)])
+    return analyse(np.vstack([c, pushed]), projections=7).knot
+
+
+# development seeds on which the turn, laid with a 6 mm pitch (sessions 5-7), settled inverted
+INVERTED_AT_6MM = (20045, 20050, 20061, 20104, 20106, 20129)
+
+
+def test_the_left_turn_settles_with_the_handedness_that_ties_the_overhand(world: World) -> None:
+    """The pattern-1 turn is a helix round the left fingers; laid with a 6 mm pitch it settled
+    inverted on these seeds (the end pushed through it then gave an unknot); with the scenario's
+    pitch the end pushed through it gives a trefoil (docs/motions.md, "Session 8"). 6 of 6 on the
+    reference machine; 4 asserted, a margin for other machines' physics."""
+    readings = {}
+    for seed in INVERTED_AT_6MM:
+        world.reset(TrialSpec(f"turn-{seed}", knot="overhand", pattern=1, seed=seed))
+        readings[seed] = _knot_with_the_end_pushed_through_the_left_turn(world)
+    assert sum(k == "trefoil" for k in readings.values()) >= 4, readings
+
+
+def test_the_end_pushed_through_a_turn_wound_the_other_way_is_no_knot() -> None:
+    """The control of the test above: the same reading with the turn wound the other way round the
+    fingers (sessions 1-4's winding) is an unknot, so the reading sees the turn's handedness."""
+    from dataclasses import replace
+
+    from knotlab.sim.scenario import SceneGeometry
+    from knotlab.sim.world import WorldConfig
+
+    w = World(WorldConfig(scene=replace(SceneGeometry(), overhand_left_turn_mirrored=False)))
+    try:
+        w.reset(TrialSpec("turn-other", knot="overhand", pattern=1, seed=INVERTED_AT_6MM[0]))
+        assert _knot_with_the_end_pushed_through_the_left_turn(w) != "trefoil"
+    finally:
+        w.close()
+
+
 def test_safety_layer_clips_limits_and_limits_the_jump(world: World) -> None:
     obs = world.reset(TrialSpec("safe", knot="overhand", seed=0, randomise=False))
     wild = obs.joints.copy()

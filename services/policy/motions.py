@@ -187,11 +187,18 @@ HANGING_BACK_M = 0.04
 HANGING_CREEP_SLACK_M = 0.02
 #: TCP -> fingertip along the approach (the sensor's ray starts at the fingertip)
 TIP_FROM_TCP_M = rb.GRIPPER.fingertip_offset_m - rb.GRIPPER.tcp_offset_m
-#: action 3: both hands go down together this far, so the knot they hold comes to rest at the box
-#: before the judge lets go: released 12 cm higher it fell, and in the fall the end dropped back
-#: through the loose turn (of the knots read as the hands held them, lost once freed: 3 of 9
-#: development seeds without the set-down, 1 of 18 with it; docs/motions.md, "Session 6")
-SET_DOWN_M = 0.12
+#: action 3, the set-down: the knot comes to rest low before the judge lets go (released 12 cm
+#: higher it fell, and in the fall the end dropped back through the loose turn: docs/motions.md,
+#: "Session 6"). Since session 8 the hands go down unequally and the right levels its fingers:
+#: the turn hangs on the strand between the hands and slides down it toward the lower hand, away
+#: from the end the left holds (the end through the turn by 12 links, against 9 with both hands
+#: down 12 cm), and at 75 deg the right wrist, which hangs below its hand, met the table and the
+#: box 4 cm down (the hand stopped 8 cm above its target and pushed the box 3 cm); level, it
+#: reaches its target (docs/motions.md, "Session 8")
+SET_DOWN_LEFT_M = 0.04
+#: the right TCP's height at the end of the set-down (20 cm down from the start's 0.32 m)
+SET_DOWN_RIGHT_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.12
+SET_DOWN_RIGHT_PITCH_RAD = 0.0
 SET_DOWN_STEPS = 8
 #: the strand below the knot in the nominal state (TrialSpec(randomise=False); the expert's log of
 #: `scripts/expert_dev.py --nominal --pattern 1 --action2-grasp`): where the variant's fixed
@@ -258,14 +265,15 @@ def right_close_segments(left: HandPose, right: HandPose, advance_m: float = 0.0
 
 
 def set_down_segments(left: HandPose, right: HandPose) -> list[Segment]:
-    """Action 3: both hands hold still, then go down together and set the knot between them down at
-    the box, where the judge lets go and tugs. Nothing lets go before the judge."""
+    """Action 3: both hands hold still, then go down (the left SET_DOWN_LEFT_M, the right to
+    SET_DOWN_RIGHT_Z_M, its fingers levelled) and set the knot between them down, where the judge
+    lets go and tugs. Nothing lets go before the judge."""
     return [
         Segment("action3", left, right, CLOSED_M, CLOSED_M, 2, "hold"),
         Segment(
             "action3",
-            left.moved(dz=-SET_DOWN_M),
-            right.moved(dz=-SET_DOWN_M),
+            left.moved(dz=-SET_DOWN_LEFT_M),
+            replace(right, pos=(*right.pos[:2], SET_DOWN_RIGHT_Z_M), pitch_rad=SET_DOWN_RIGHT_PITCH_RAD),
             CLOSED_M,
             CLOSED_M,
             SET_DOWN_STEPS,

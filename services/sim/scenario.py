@@ -55,6 +55,11 @@ class SceneGeometry:
     initial_opening_m: float = 0.005
     wrap_turns: float = 1.0
     wrap_advance_m: float = 0.006  # along the fingers per turn: the turn lies beside itself
+    # the overhand's left turn in patterns 1 and 3 (across the fingers): a helix with this pitch.
+    # Laid with 6 mm (the rope's diameter and 1 mm), the settle inverted the helix in 9 of 80
+    # development seeds (its two ends slipped past each other at the palm face) and the knotting
+    # move then leaves an unknot (the turn's other handedness; docs/motions.md, "Session 8")
+    hook_advance_m: float = 0.010
     hook_diagonal_advance_m: float = 0.014  # pattern 2: the turn runs diagonally across the fingers
     # fingers point forward and this much upward at the start, like hooks: at 75 deg the wrists are
     # well clear of the table and a turn stays on the fingers (session 4's leads); pitched down
@@ -283,9 +288,9 @@ def initial_rope_polyline(
         left_along, left_advance = g.hook_mid_m, g.wrap_advance_m
     else:
         left_along, left_advance = {
-            1: (g.hook_base_m, g.wrap_advance_m),
+            1: (g.hook_base_m, g.hook_advance_m),
             2: (g.hook_base_m, g.hook_diagonal_advance_m),
-            3: (g.hook_tip_m, g.wrap_advance_m),
+            3: (g.hook_tip_m, g.hook_advance_m),
         }[spec.pattern or 1]
     twist = g.bow_twist_rad if bow else g.twist_rad
     mirrored = not bow and g.overhand_left_turn_mirrored
