@@ -67,8 +67,10 @@ def action2_grasp(record: dict) -> str | None:
         return [
             e
             for e in events
-            if e["kind"] == "grasp" and e["name"] == name and e["detail"].get("side") == "right"
-            if e["step"] >= began[0]
+            if e["kind"] == "grasp"
+            and e["name"] == name
+            and e["detail"].get("side") == "right"
+            and e["step"] >= began[0]
         ]
 
     if not right_grasps("released"):

@@ -56,9 +56,9 @@ class SceneGeometry:
     wrap_turns: float = 1.0
     wrap_advance_m: float = 0.006  # along the fingers per turn: the turn lies beside itself
     # the overhand's left turn in patterns 1 and 3 (across the fingers): a helix with this pitch.
-    # Laid with 6 mm (the rope's diameter and 1 mm), the settle inverted the helix in 9 of 80
-    # development seeds (its two ends slipped past each other at the palm face) and the knotting
-    # move then leaves an unknot (the turn's other handedness; docs/motions.md, "Session 8")
+    # Laid with 6 mm (the rope's diameter and 1 mm), the settle inverted the helix on about 1
+    # development seed in 9 (its two ends slipped past each other at the palm face) and the
+    # knotting move then leaves an unknot (the turn's other handedness; docs/motions.md, "Session 8")
     hook_advance_m: float = 0.010
     hook_diagonal_advance_m: float = 0.014  # pattern 2: the turn runs diagonally across the fingers
     # fingers point forward and this much upward at the start, like hooks: at 75 deg the wrists are
