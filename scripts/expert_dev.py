@@ -4,7 +4,7 @@
     python scripts/expert_dev.py --policy handcrafted --nominal
     python scripts/expert_dev.py --knot overhand --seeds 100-119 --rope white   # evaluation seeds
     python scripts/expert_dev.py --knot overhand --seeds 20009,20011 --trace    # where a knot is lost
-    python scripts/expert_dev.py --knot overhand --pattern 1 --action2-grasp    # session 7's variant
+    python scripts/expert_dev.py --knot overhand --pattern 1 --no-action2-grasp # session 8's procedure
 
 Prints one key=value line per trial (judge's verdict, reason, wall time, the expert's own log and
 closest approach of the hands) and a table at the end. ``--trace`` adds the rope's knot type read at
@@ -133,7 +133,7 @@ def snapshots(args: argparse.Namespace) -> None:
         sheet.paste(cam, (240 * i, 0))
         sheet.paste(ov, (240 * i, 240))
         sheet.paste(near, (240 * i, 480))
-    name = out / f"motions_{args.knot}{'_action2_grasp' if args.action2_grasp else ''}.png"
+    name = out / f"motions_{args.knot}{'' if args.action2_grasp else '_no_action2_grasp'}.png"
     sheet.save(name)
     print(f"saved={name} phases={[t[0] for t in tiles]} judge={result.knot_found} success={result.success}")
 
@@ -152,9 +152,10 @@ def main() -> None:
         help="the knot read at each step of actions 1-3 and at the judge's readings",
     )
     ap.add_argument(
-        "--action2-grasp",
-        action="store_true",
-        help="the expert's overhand variant with the right's proximity-guided grasp in action 2",
+        "--no-action2-grasp",
+        dest="action2_grasp",
+        action="store_false",
+        help="session 8's overhand: the right holds its rope throughout, no grasp in action 2",
     )
     ap.add_argument(
         "--snapshots", metavar="DIR", help="save camera + overview at each phase's start as DIR/motions_*.png"

@@ -99,7 +99,7 @@ def demo(
     policy: Annotated[str, typer.Option(help="the policy the replicas run")] = "expert",
     knot: Annotated[str, typer.Option(help="overhand or bowknot")] = "overhand",
     trials: Annotated[
-        int, typer.Option(min=1, help="trials of the run (6: at the expert's 95% about six knots)")
+        int, typer.Option(min=1, help="trials of the run (6: at the expert's 85% about five knots)")
     ] = 6,
     seed: Annotated[int, typer.Option(help="the first trial's scenario seed")] = 100,
     sims: Annotated[int, typer.Option(min=1, help="sim workers (trials run in parallel)")] = 2,

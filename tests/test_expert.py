@@ -132,16 +132,17 @@ def test_expert_keeps_the_hands_apart(overhand_run):
 
 
 def test_the_withdrawal_cut_short_ties_no_knot(world, knotting_seed):
-    # the judge after one step of action 2: the turn is still on the fingers, the end not through it
-    rec = Recorder(ExpertPolicy(), stop_in_phase="action2", stop_after=1)
+    # the judge after the first step of the withdrawal (action 1: the close, 4 steps' hold, then the
+    # withdrawal): the turn is still on the fingers, the end not through it
+    rec = Recorder(ExpertPolicy(), stop_in_phase="action1", stop_after=6)
     result = run_trial(world, rec, TrialSpec("exp-cut", knot="overhand", pattern=1, seed=knotting_seed))
     assert rec.commands[-1].done
     assert not result.success and result.knot_found != "overhand", result.reason
 
 
 class _NoWithdrawal(ExpertPolicy):
-    """The overhand programme with the left staying in its turn in action 2: the rest (the close on
-    the end, the set-down of action 3) as it is."""
+    """The overhand programme with the left staying in its turn instead of withdrawing: the rest
+    (the close on the end, action 2's grasp, the set-down of action 3) as it is."""
 
     def reset(self, spec):
         super().reset(spec)
@@ -218,7 +219,7 @@ def test_handcrafted_is_deterministic_for_a_seed(world):
 
 
 # ------------------------------------------------------------------ action 2's proximity-guided grasp
-# (the variant ExpertPolicy(action2_grasp=True), session 7: measured, not adopted, docs/motions.md)
+# (session 7's grasp, shipped since session 9 with the 2.0 m handed-over stretch: docs/motions.md)
 def _drive_expert(proximity_at_mm: float | None, grasps: bool, steps: int = 200):
     """The expert's overhand fed synthetic observations (joints = its own last targets) and a still
     rope hanging straight down below the left hand: the fingertip sensor answers 0.5 once the
@@ -282,18 +283,19 @@ def test_action_2_backs_off_and_tries_again_after_a_missed_grasp():
 def test_the_action_2_grasp_takes_the_strand_below_the_knot(world):
     # real physics, two development seeds: the right sheds its rope and then holds a link of the
     # strand hanging below the knot (a grasp made after action 2 began); 12 of 12 on the reference
-    # machine, >= 1 of 2 asserted
+    # machine (session 7), >= 1 of 2 asserted
     taken = []
     for seed in (20003, 20005):
         events: list = []
         expert = ExpertPolicy(action2_grasp=True)
         spec = TrialSpec(f"exp-grasp-{seed}", knot="overhand", pattern=1, seed=seed)
         run_trial(world, expert, spec, events=events)
+        links = world.rope.params.links
         began = next(e.step for e in events if e.kind == "phase" and e.name == "action2")
         made = [
             e.detail["link"]
             for e in events
             if e.kind == "grasp" and e.name == "made" and e.detail.get("side") == "right" and e.step >= began
         ]
-        taken.append(bool(made) and made[-1] >= 85 - mo.HANGING_SEARCH_LINKS - 2)
+        taken.append(bool(made) and made[-1] >= links - mo.HANGING_SEARCH_LINKS - 2)
     assert sum(taken) >= 1, taken

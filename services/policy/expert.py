@@ -1,13 +1,15 @@
 """The privileged expert: the programmes of :mod:`.motions` adapted to the privileged rope state.
 
-Overhand (the crossed start, docs/motions.md "Sessions 5-7"): action 1, the left closes on the end
+Overhand (the crossed start, docs/motions.md "Sessions 5-9"): action 1, the left closes on the end
 lying in its finger gap (if the state says it holds nothing it opens and closes again, at most
-``GRASP_RETRIES`` times); action 2, it withdraws from its turn, which ties the knot; action 3, the
-set-down. With ``action2_grasp`` (session 7's variant, not adopted) the withdrawal ends action 1
-and action 2 is the paper's grasp: the right sheds the rope it held and takes the strand hanging
-below the knot; it reads where that strand is from the state, goes round behind it and creeps
-toward it, re-aimed at every control step, until its fingertip sensor sees the rope (closed on
-the proximity value), then closes, and backs off and tries again if the state says it missed.
+``GRASP_RETRIES`` times) and withdraws from its turn, which ties the knot; action 2 is the paper's
+grasp: the right sheds the rope it held and takes the strand hanging below the knot; it reads
+where that strand is from the state, goes round behind it and creeps toward it, re-aimed at every
+control step, until its fingertip sensor sees the rope (closed on the proximity value), then
+closes, and backs off and tries again if the state says it missed; action 3, the set-down. Shipped
+since session 9 (with the 2.0 m handed-over stretch, ``SceneGeometry.handover_base_length_m``).
+``action2_grasp=False`` is session 8's procedure: the right holds the rope it held from the start
+throughout, and action 2 is the withdrawal (no grasp).
 Bowknot: the Ian-knot programme with its
 grasp points read from the rope's true link positions and the right hand's creep in action 2 closed
 on the proximity sensor (it ties nothing yet).
@@ -43,12 +45,12 @@ class ExpertPolicy(Policy):
     privileged = True
 
     def __init__(
-        self, safety_m: float = mo.SAFETY_CLEARANCE_M, other_side: bool = False, action2_grasp: bool = False
+        self, safety_m: float = mo.SAFETY_CLEARANCE_M, other_side: bool = False, action2_grasp: bool = True
     ):
         self.safety_m = safety_m
         self.other_side = other_side  # the negative control: the rope passes the loop from the other side
-        # the overhand's variant with the right's proximity-guided grasp in action 2 (session 7,
-        # measured, not adopted: docs/motions.md)
+        # action 2's proximity-guided grasp by the right (shipped since session 9); False: session
+        # 8's procedure, the right holding the rope it held from the start throughout
         self.action2_grasp = action2_grasp
         self.spec: TrialSpec | None = None
 

@@ -168,8 +168,8 @@ CENTRE_ADVANCE_M = 0.018  # after the sensor's first touch: fingertip -> rope at
 WITHDRAW_PITCH_RAD = math.radians(-90.0)
 WITHDRAW_RISE_M = 0.02
 WITHDRAW_STEPS = 8
-#: the action-2 grasp variant (session 7, not adopted): the right lets go of the rope it has held
-#: since the start and sheds it as the left shed
+#: action 2's grasp (session 7's, shipped since session 9): the right lets go of the rope it has
+#: held since the start and sheds it as the left shed
 #: its turn (open, fingers tipped down, a little back and up): opened in place, the rope stayed
 #: draped over a finger and followed the hand (docs/motions.md, "Session 6")
 RIGHT_SHED_PITCH_RAD = math.radians(-80.0)
@@ -201,9 +201,9 @@ SET_DOWN_RIGHT_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.12
 SET_DOWN_RIGHT_PITCH_RAD = 0.0
 SET_DOWN_STEPS = 8
 #: the strand below the knot in the nominal state (TrialSpec(randomise=False); the expert's log of
-#: `scripts/expert_dev.py --nominal --pattern 1 --action2-grasp`): where the variant's fixed
-#: programme goes for it (the expert reads it from the state)
-NOMINAL_HANGING_M = (0.565, 0.03, HANGING_GRAB_Z_M)
+#: `scripts/expert_dev.py --nominal --knot overhand --pattern 1`, session 9: link 84 at (0.473,
+#: 0.084, 0.865)): where the hand-crafted programme goes for it (the expert reads it from the state)
+NOMINAL_HANGING_M = (0.473, 0.084, HANGING_GRAB_Z_M)
 
 
 def overhand_knot_segments(other_side: bool = False, withdraw_phase: str = "action2") -> list[Segment]:
@@ -284,18 +284,18 @@ def set_down_segments(left: HandPose, right: HandPose) -> list[Segment]:
 
 def overhand_segments(
     other_side: bool = False,
-    action2_grasp: bool = False,
+    action2_grasp: bool = True,
     hanging: tuple[float, float, float] = NOMINAL_HANGING_M,
 ) -> list[Segment]:
     """The whole overhand as fixed segments (the hand-crafted programme; the expert builds the same
     moves from the state).
 
-    Shipped (``action2_grasp`` False, session 6's procedure with the withdrawal straight down):
-    action 1 the left's close, action 2 its withdrawal, action 3 the set-down, the right holding
-    the rope it held from the start throughout. With ``action2_grasp`` (session 7, measured and not
-    adopted: docs/motions.md): the withdrawal in action 1; action 2, the right sheds the rope it
-    held and takes the strand hanging below the knot at ``hanging``, advancing a fixed
-    HANGING_BACK_M where the expert creeps on the proximity sensor; action 3, the set-down."""
+    Shipped since session 9 (``action2_grasp``): action 1, the left's close and its withdrawal;
+    action 2, the right sheds the rope it held and takes the strand hanging below the knot at
+    ``hanging``, advancing a fixed HANGING_BACK_M where the expert creeps on the proximity sensor;
+    action 3, the set-down. Without it (session 8's procedure): action 1 the left's close, action
+    2 its withdrawal, action 3 the set-down, the right holding the rope it held from the start
+    throughout."""
     segs = overhand_knot_segments(other_side, "action1" if action2_grasp else "action2")
     left, right = segs[-1].left, segs[-1].right
     if not action2_grasp:

@@ -74,15 +74,19 @@ class SceneGeometry:
     hook_mid_m: float = 0.024
     # the overhand's crossed start: the right tail over to the left hand, along its finger gap to
     # this far from the palm face (short of the left turn, inside the pads), arched this much above
-    # the straight line between the hands; the rope is a 1.8 m stretch centred on the box up to
+    # the straight line between the hands; the rope is a 2.2 m stretch centred on the box up to
     # where it rises to the right hand, then the laid tail (its length follows from the path). 1.8,
     # not 1.6: the longer left tail lies on the table, whose friction keeps it from being fed through
     # the knot while the hands hold it (the knot read as the hands hold it before the judge: 18/20
     # development seeds with 1.8, 9/9 without the set-down; 1.6: 7/10, 3/5 with the set-down;
-    # docs/motions.md, "Session 6")
+    # docs/motions.md, "Session 6"). 2.2 since session 9: with action 2's grasp (the right lets go
+    # of the rope it held from the start) the left tail came out of the tug only a few links
+    # beyond the knot, and the judge's reading rested on where its end lay (1.8 m: 14/20
+    # development seeds knotted; 2.0 m: 51/60, 5 of the 9 failures such end artifacts; 2.2 m
+    # knotted 8 of those 9; docs/motions.md, "Session 9")
     handover_depth_m: float = 0.022
     handover_arc_m: float = 0.06
-    handover_base_length_m: float = 1.8
+    handover_base_length_m: float = 2.2
     # the left turn of the overhand wound the other way round the fingers (mirrored in the gripper's
     # up axis): with it the turn slid over the handed-over end is a trefoil, without it an unknot
     overhand_left_turn_mirrored: bool = True
