@@ -33,10 +33,13 @@ browser:
 	    { $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get update -qq >/dev/null 2>&1 && \
 	      $$( [ "$$(id -u)" = 0 ] || echo sudo ) apt-get install -y -qq chromium >/dev/null; }; }
 
-# one process: with two pytest-xdist workers the suite took 10 min instead of ~23, but the
-# Foxglove live-view test then failed on a loaded machine (session 7, docs/benchmarks.md)
+# two pytest-xdist workers, one test file each at a time (the files share module-scoped worlds and
+# stacks): about half the one-process time. Session 7 went back to one process when the Foxglove
+# live-view test failed under load; session 9 found why (foxglove-sdk refuses a subscription that
+# comes before it has recorded the channel it advertised: docs/recorder.md) and the test now
+# subscribes again
 test: setup browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 demo: setup
 	$(BIN)/knotlab demo

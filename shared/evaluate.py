@@ -121,6 +121,27 @@ def _load_records(out: Path) -> list[dict[str, Any]]:
     return records
 
 
+#: what a resumed record must share with the run that resumes it (a record of another cell under
+#: the same --out would otherwise be counted as this cell's)
+_RESUME_FIELDS = ("knot", "pattern", "rope", "rope_rgb", "rope_params", "policy", "max_steps", "clock")
+
+
+def _check_resumable(out: Path, records: list[dict[str, Any]], plan: EvalPlan, seeds: list[int]) -> None:
+    # as the records hold it: the validated spec through JSON (tuples become lists)
+    spec0 = replace(plan.template, trial_id="resume", seed=plan.seed).validated()
+    want = json.loads(json.dumps({**asdict(spec0), "policy": plan.policy}))
+    for rec in records:
+        spec = rec.get("spec") or {}
+        if rec["seed"] not in seeds:
+            continue
+        for field in _RESUME_FIELDS:
+            if field in spec and spec[field] != want.get(field):
+                raise ValueError(
+                    f"{out}: seed {rec['seed']} was recorded with {field}={spec[field]!r}, this run asks "
+                    f"{field}={want.get(field)!r}; move it away or pick another --out"
+                )
+
+
 def _save_records(out: Path, records: list[dict[str, Any]]) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(out.suffix + ".tmp")
@@ -135,6 +156,8 @@ def run_eval(
     rewrite it after every trial. Returns all records of the plan's seeds, sorted by seed."""
     seeds = list(range(plan.seed, plan.seed + plan.trials))
     records = _load_records(out) if out else []
+    if out:
+        _check_resumable(out, records, plan, seeds)
     done = {r["seed"] for r in records}
     jobs = [
         replace(plan.template, trial_id=f"{plan.policy}-{plan.template.knot}-{s}", seed=s).validated()

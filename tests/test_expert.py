@@ -22,6 +22,10 @@ from knotlab.policy.handcrafted import HandcraftedPolicy
 from knotlab.sim.scenario import SceneGeometry
 from knotlab.sim.world import World, WorldConfig
 
+# real knot trials: a module-scoped fixture runs four (about 50 s of one core each since action 2's
+# grasp), and its time counts against the first test that asks for it
+pytestmark = pytest.mark.timeout(1200)
+
 NOT_YET = (
     "measured (session 5): the bowknot's Ian-knot programme 0/1 on seed 20001 (the left arm cannot "
     "reach the right tail without closing in on the right hand); overhand patterns 2 and 3 not yet "

@@ -78,6 +78,29 @@ def test_eval_refuses_bad_input_with_a_clear_message(tmp_path: Path) -> None:
         "eval", "--inproc", "--policy", "handcrafted", "--trials", "1", "--max-steps", "1", "--out", str(junk)
     )
     assert bad_out.returncode == 2 and "junk.json" in bad_out.stderr
+    # resuming a file of another cell: refused, naming the field, the file left as it was
+    other = tmp_path / "other.json"
+    record = {
+        "seed": 100,
+        "success": True,
+        "spec": {"knot": "overhand", "pattern": 1, "policy": "handcrafted"},
+    }
+    other.write_text(json.dumps([record]))
+    args = [
+        "eval",
+        "--inproc",
+        "--policy",
+        "handcrafted",
+        "--pattern",
+        "2",
+        "--trials",
+        "1",
+        "--max-steps",
+        "1",
+    ]
+    mixed = knotlab(*args, "--out", str(other))
+    assert mixed.returncode == 2 and "pattern=1" in mixed.stderr and "pattern=2" in mixed.stderr
+    assert json.loads(other.read_text()) == [record]
     assert junk.read_text() == "{not json"  # nothing lost
     no_inproc = knotlab("eval", "--trials", "1")
     assert no_inproc.returncode == 2 and "--inproc" in no_inproc.stderr

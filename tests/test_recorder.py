@@ -13,6 +13,7 @@ import os
 import re
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -253,6 +254,51 @@ def test_replay_into_a_fresh_namespace_sends_the_same_frames_in_the_same_order(
     assert f"replayed r-1 into {env['KNOTLAB_NS']!r}: {len(msgs)} messages" in out.stdout
 
 
+def _first_frame(client: FoxgloveClient, topic: str, deadline: float) -> tuple[tuple | None, list[str]]:
+    """The first message on ``topic`` over the WebSocket, as ``(channel id, log time, payload)``
+    (None at ``deadline``), and what the server said on the way.
+
+    Follows the channel as a viewer must: subscribes to every advertisement of ``topic``, forgets a
+    withdrawn one, and subscribes again when the server refuses a channel it still advertises
+    (foxglove-sdk 0.30.3 queues an advertisement before it records the channel for the client, so
+    a prompt subscription can be refused under load: see knotlab.recorder.live). Reads block
+    until ``deadline``: a read timed out inside a frame would lose the frame's start."""
+    seen: list[str] = []
+    current: int | None = None
+    subscribed: set[int] = set()
+    while True:
+        try:
+            kind, body = client.next_message(deadline)
+        except TimeoutError:
+            return None, seen
+        if kind == "data":
+            if body[0] in subscribed:
+                return body, seen
+            continue
+        op = body.get("op")
+        if op == "advertise":
+            for ch in body["channels"]:
+                if ch["topic"] == topic:
+                    assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"]) == (
+                        "protobuf",
+                        "foxglove.RawImage",
+                        "protobuf",
+                    )
+                    current = ch["id"]
+                    subscribed.add(current)
+                    client.subscribe(current)
+                    seen.append(f"advertise {current}")
+        elif op == "unadvertise" and current in body["channelIds"]:
+            seen.append(f"unadvertise {current}")
+            current = None
+        elif op == "status":
+            seen.append(f"status {body.get('message')!r}")
+            if current is not None and body.get("message") == f"Unknown channel ID: {current}":
+                time.sleep(0.05)  # let the server record the channel it has just advertised
+                client.subscribe(current)
+                seen.append(f"subscribe again {current}")
+
+
 def test_foxglove_live_view_streams_the_camera_while_a_trial_runs(tmp_path, procs) -> None:
     port = free_port()
     env = stack_env(tmp_path, KNOTLAB_FOXGLOVE_PORT=str(port))
@@ -270,38 +316,33 @@ def test_foxglove_live_view_streams_the_camera_while_a_trial_runs(tmp_path, proc
                 return False
 
         assert wait_until(connect, 20, poll_s=0.1)
-        rng = np.random.default_rng(2)
         images: dict[int, bytes] = {}
-        frame = None
+        stop = threading.Event()
         with Bus(load_settings(env), service="test") as bus:
             wait_for_recorder(bus, ["live-1"])
-            publish(bus, spec_of("live-1"))
-            camera_topic = "/live-1/observation.images.camera"
-            deadline = time.monotonic() + 20
-            for k in range(1000):
-                assert time.monotonic() < deadline, "no camera frame over the Foxglove WebSocket"
-                for msg in step_messages("live-1", k, rng):
-                    if isinstance(msg, Observation):
-                        images[round(msg.sim_time_s * 1e9)] = msg.image.tobytes()
-                    publish(bus, msg)
-                try:
-                    kind, body = client.next_message(time.monotonic() + 0.1)
-                except TimeoutError:
-                    continue
-                if kind == "json" and body.get("op") == "advertise":
-                    for ch in body["channels"]:
-                        if ch["topic"] == camera_topic:
-                            assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"]) == (
-                                "protobuf",
-                                "foxglove.RawImage",
-                                "protobuf",
-                            )
-                            client.subscribe(ch["id"])
-                elif kind == "data":
-                    frame = sc.decode_raw_image(body[2])
-                    break
+
+            def run_trial() -> None:  # a 20 Hz trial while the viewer below reads
+                rng = np.random.default_rng(2)
+                publish(bus, spec_of("live-1"))
+                for k in range(2000):
+                    for msg in step_messages("live-1", k, rng):
+                        if isinstance(msg, Observation):
+                            images[round(msg.sim_time_s * 1e9)] = msg.image.tobytes()
+                        publish(bus, msg)
+                    if stop.wait(0.05):
+                        return
+
+            trial = threading.Thread(target=run_trial, daemon=True)
+            trial.start()
+            try:
+                got, seen = _first_frame(client, "/live-1/observation.images.camera", time.monotonic() + 60)
+            finally:
+                stop.set()
+                trial.join(10)
         client.close()
-        assert frame is not None and frame.encoding == "rgb8" and (frame.width, frame.height) == (128, 128)
+        assert got is not None, f"no camera frame over the Foxglove WebSocket in 60 s; the server said {seen}"
+        frame = sc.decode_raw_image(got[2])
+        assert frame.encoding == "rgb8" and (frame.width, frame.height) == (128, 128)
         assert frame.data == images[frame.stamp_ns]
     finally:
         router.close()

@@ -5,10 +5,24 @@ app. Every running trial has its own channels, ``/<trial id>/<episode topic>`` (
 ``/t-42/observation.images.camera``), with the same schemas as the episode files; a trial's
 channels are withdrawn when its file is finished. Live messages are stamped with the wall clock
 (the receive or publish time), so the Foxglove timeline runs with the trials as they happen.
+
+Two foxglove-sdk (0.30.3) behaviours that matter to a live view (found chasing a flaky test):
+
+- The server queues a channel's advertisement before it records the channel for that client, so a
+  client that subscribes while the recorder thread is preempted in between is refused with a
+  ``status`` error ``Unknown channel ID: <id>`` (and no data ever comes on it). A client should
+  subscribe again when that id is still advertised; the test client does.
+- The SDK hands its Rust log records to Python ``logging`` (taking the GIL) from its server
+  threads, one of them while it holds a client's channel lock (the refused subscription above),
+  and ``Channel.close()`` waits for that lock while holding the GIL: a subscription refused while a
+  trial's channels are withdrawn freezes the process for good (reproduced with the SDK alone). So
+  the SDK's records are kept out of Python logging here; the client gets the same errors as status
+  messages.
 """
 
 from __future__ import annotations
 
+import logging
 import re
 import threading
 
@@ -25,6 +39,8 @@ class LiveView:
     """A Foxglove WebSocket server with one set of channels per running trial."""
 
     def __init__(self, port: int, host: str = DEFAULT_HOST, name: str = "knotlab-recorder"):
+        # the SDK logs nothing at CRITICAL, so no server thread asks for the GIL (see the module doc)
+        logging.getLogger("foxglove").setLevel(logging.CRITICAL)
         self.context = foxglove.Context()
         self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
         self.host = host
