@@ -7,7 +7,7 @@ grasp: the right sheds the rope it held and takes the strand hanging below the k
 where that strand is from the state, goes round behind it and creeps toward it, re-aimed at every
 control step, until its fingertip sensor sees the rope (closed on the proximity value), then
 closes, and backs off and tries again if the state says it missed; action 3, the set-down. Shipped
-since session 9 (with the 2.0 m handed-over stretch, ``SceneGeometry.handover_base_length_m``).
+since session 9 (with the 2.2 m handed-over stretch, ``SceneGeometry.handover_base_length_m``).
 ``action2_grasp=False`` is session 8's procedure: the right holds the rope it held from the start
 throughout, and action 2 is the withdrawal (no grasp).
 Bowknot: the Ian-knot programme with its

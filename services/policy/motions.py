@@ -202,7 +202,8 @@ SET_DOWN_RIGHT_PITCH_RAD = 0.0
 SET_DOWN_STEPS = 8
 #: the strand below the knot in the nominal state (TrialSpec(randomise=False); the expert's log of
 #: `scripts/expert_dev.py --nominal --knot overhand --pattern 1`, session 9: link 84 at (0.473,
-#: 0.084, 0.865)): where the hand-crafted programme goes for it (the expert reads it from the state)
+#: 0.084, 0.865)): where the hand-crafted programme goes for it (the expert reads it from the state).
+#: Open loop it closes there on nothing, on every evaluation seed (docs/results.md, "Session 9")
 NOMINAL_HANGING_M = (0.473, 0.084, HANGING_GRAB_Z_M)
 
 
