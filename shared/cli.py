@@ -121,18 +121,7 @@ def demo(
             typer.echo("the stack did not come up: see the log lines above", err=True)
             raise typer.Exit(1)
         with httpx.Client(base_url=base, headers=headers, timeout=10) as http:
-            # the controller's liveliness token is on the bus before its HTTP server listens
-            # (measured: "connection refused" 0.1 s after it was seen): ask until it answers
-            answer_by = time.monotonic() + 30
-            while True:
-                try:
-                    health = http.get("/health").json()
-                    break
-                except httpx.TransportError:
-                    if time.monotonic() > answer_by:
-                        typer.echo(f"the controller did not answer on {base}/health in 30 s", err=True)
-                        raise typer.Exit(1) from None
-                    time.sleep(0.2)
+            health = http.get("/health").json()
             typer.echo(
                 f"stack up on {','.join(settings.zenoh_listen)} (namespace {settings.ns!r}), controller {base}:"
             )

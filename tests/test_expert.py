@@ -223,7 +223,7 @@ def test_handcrafted_is_deterministic_for_a_seed(world):
 
 
 # ------------------------------------------------------------------ action 2's proximity-guided grasp
-# (session 7's grasp, shipped since session 9 with the 2.0 m handed-over stretch: docs/motions.md)
+# (session 7's grasp, shipped since session 9 with the 2.2 m handed-over stretch: docs/motions.md)
 def _drive_expert(proximity_at_mm: float | None, grasps: bool, steps: int = 200):
     """The expert's overhand fed synthetic observations (joints = its own last targets) and a still
     rope hanging straight down below the left hand: the fingertip sensor answers 0.5 once the

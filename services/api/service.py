@@ -46,7 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     except (RuntimeError, sqlite3.Error) as exc:
         print(f"knotlab-api: results store: {exc}", file=sys.stderr)
         return 2
-    with ServiceRuntime("api", settings, install_signals=False) as runtime:
+    # the token is declared once uvicorn listens: whoever sees it can call the API at once (declared
+    # before, `knotlab demo` met "connection refused" 0.1 s after the token; session 9)
+    with ServiceRuntime("api", settings, install_signals=False, announce=False) as runtime:
         if settings.api_host not in ("127.0.0.1", "localhost", "::1") and not settings.api_token:
             runtime.log.warning(
                 "the API is exposed without KNOTLAB_API_TOKEN: anyone who reaches the port can start runs",
@@ -65,13 +67,26 @@ def main(argv: list[str] | None = None) -> int:
                 timeout_graceful_shutdown=1,
                 lifespan="off",
             )
-            uvicorn.Server(config).run()
+            _AnnouncingServer(config, runtime).run()
         finally:
             scheduler.stop()
             camera.close()
             directory.close()
             store.close()
     return 0
+
+
+class _AnnouncingServer(uvicorn.Server):
+    """uvicorn's server, which declares the service's liveliness token once it listens."""
+
+    def __init__(self, config: uvicorn.Config, runtime: ServiceRuntime):
+        super().__init__(config)
+        self._runtime = runtime
+
+    async def startup(self, sockets=None) -> None:
+        await super().startup(sockets=sockets)
+        if not self.should_exit:  # a port that cannot be bound ends startup with should_exit
+            self._runtime.announce()
 
 
 if __name__ == "__main__":

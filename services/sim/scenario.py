@@ -80,8 +80,8 @@ class SceneGeometry:
     # the knot while the hands hold it (the knot read as the hands hold it before the judge: 18/20
     # development seeds with 1.8, 9/9 without the set-down; 1.6: 7/10, 3/5 with the set-down;
     # docs/motions.md, "Session 6"). 2.2 since session 9: with action 2's grasp (the right lets go
-    # of the rope it held from the start) the left tail came out of the tug only a few links
-    # beyond the knot, and the judge's reading rested on where its end lay (1.8 m: 14/20
+    # of the rope it held from the start) little of the left tail was left beyond the knot and on
+    # the seeds read the judge's reading rested on where an end lay (1.8 m: 14/20
     # development seeds knotted; 2.0 m: 51/60, 5 of the 9 failures such end artifacts; 2.2 m
     # knotted 8 of those 9; docs/motions.md, "Session 9")
     handover_depth_m: float = 0.022
