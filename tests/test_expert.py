@@ -188,6 +188,29 @@ def test_action_3_sets_the_knot_down_with_both_hands(action2_grasp):
     assert last.left_open_m == last.right_open_m == mo.CLOSED_M  # nothing lets go before the judge
 
 
+def test_overhand_step_counts_are_checked_and_a_zero_hold_is_left_out():
+    with pytest.raises(ValueError, match="OverhandSteps.withdraw"):
+        mo.OverhandSteps(withdraw=0)
+    with pytest.raises(ValueError, match="OverhandSteps.right_close"):
+        mo.OverhandSteps(right_close=2.5)  # type: ignore[arg-type]
+    held = mo.OverhandSteps(set_down_hold=3)
+    assert mo.OverhandSteps(set_down_hold=0).set_down_hold == 0
+    # the programme takes exactly the steps it is given: a 0-step hold adds no joint target
+    targets = {}
+    for hold in (0, 3):
+        steps = replace(held, set_down_hold=hold)
+        player = mo.SegmentPlayer(rb.HOME_Q, mo.START["left"], mo.START["right"], (mo.HOOK_M, mo.HOOK_M))
+        n = 0
+        for seg in mo.overhand_segments(steps=steps):
+            player.start(seg)
+            while player.busy:
+                player.next_q()
+                n += 1
+        targets[hold] = n
+    assert targets[3] - targets[0] == 3
+    assert targets[0] == sum(vars(replace(held, set_down_hold=0)).values())
+
+
 def test_the_turn_pushed_up_instead_of_withdrawn_ties_no_knot(world, knotting_seed):
     result = run_trial(
         world,

@@ -45,9 +45,14 @@ class ExpertPolicy(Policy):
     privileged = True
 
     def __init__(
-        self, safety_m: float = mo.SAFETY_CLEARANCE_M, other_side: bool = False, action2_grasp: bool = True
+        self,
+        safety_m: float = mo.SAFETY_CLEARANCE_M,
+        other_side: bool = False,
+        action2_grasp: bool = True,
+        steps: mo.OverhandSteps | None = None,
     ):
         self.safety_m = safety_m
+        self.steps = steps or mo.STEPS  # the overhand's control steps per segment
         self.other_side = other_side  # the negative control: the rope passes the loop from the other side
         # action 2's proximity-guided grasp by the right (shipped since session 9); False: session
         # 8's procedure, the right holding the rope it held from the start throughout
@@ -69,20 +74,22 @@ class ExpertPolicy(Policy):
         self.hanging_link = -1
         self._obs: Observation | None = None
         if spec.knot == "overhand":
-            segs = mo.overhand_knot_segments(self.other_side, "action1" if self.action2_grasp else "action2")
+            segs = mo.overhand_knot_segments(
+                self.other_side, "action1" if self.action2_grasp else "action2", self.steps
+            )
             left, right = segs[-1].left, segs[-1].right
             # after the close and its hold: the grasp check (and retries) before the withdrawal;
             # what follows is built from the state as it is reached
             self.plan = [*segs[:3], self._check_left_grasp, segs[3]]
             if self.action2_grasp:
                 self.plan += [
-                    *mo.right_shed_segments(left, right),
+                    *mo.right_shed_segments(left, right, self.steps),
                     self._plan_hanging_approach,
                     self._creep(self._hanging_aim, mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M),
                     self._plan_hanging_close,
                     self._check_right_grasp,
                 ]
-            self.plan.append(lambda: mo.set_down_segments(self.player.left, self.player.right))  # type: ignore[union-attr]
+            self.plan.append(lambda: mo.set_down_segments(self.player.left, self.player.right, self.steps))  # type: ignore[union-attr]
             return
         # the programme: Segments, or callables that build segments from the state when reached
         self.plan: list[mo.Segment | Callable[[], list[mo.Segment]]] = [
@@ -127,7 +134,7 @@ class ExpertPolicy(Policy):
         near = pts[first:-2]
         self.hanging_link = first + int(np.argmin(np.abs(near[:, 2] - mo.HANGING_GRAB_Z_M)))
         self.log.append(f"hanging link {self.hanging_link} at {np.round(pts[self.hanging_link], 3)}")
-        return mo.hanging_approach_segments(self.player.left, pts[self.hanging_link])
+        return mo.hanging_approach_segments(self.player.left, pts[self.hanging_link], self.steps)
 
     def _hanging_aim(self) -> mo.HandPose:
         """Where the creep toward the hanging strand starts from, re-read at every step: behind the
@@ -164,7 +171,7 @@ class ExpertPolicy(Policy):
 
     def _plan_hanging_close(self) -> list[mo.Segment]:
         assert self.player is not None
-        return mo.right_close_segments(self.player.left, self.player.right)
+        return mo.right_close_segments(self.player.left, self.player.right, steps=self.steps)
 
     def _check_right_grasp(self) -> list[mo.Segment]:
         """Action 2's close made no grasp (the state's grasped link is -1): open, back off along the
@@ -240,7 +247,8 @@ class ExpertPolicy(Policy):
                 continue
             self.plan[:0] = segs[1:]
             self.player.start(segs[0])
-            return True
+            if self.player.busy:  # a 0-step hold queues nothing
+                return True
         return False
 
     def act(self, obs: Observation) -> Command:

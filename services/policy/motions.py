@@ -134,6 +134,7 @@ class SegmentPlayer:
         self.segment: Segment | None = None
 
     def start(self, seg: Segment) -> None:
+        """Queue ``seg``'s targets (none for a 0-step hold: the next segment starts at once)."""
         self._queue = segment_targets(seg, self.left, self.right, self.opening, self.q)
         self.left, self.right, self.opening = seg.left, seg.right, (seg.left_open_m, seg.right_open_m)
         self.segment = seg
@@ -160,6 +161,40 @@ CENTRE_ADVANCE_M = 0.018  # after the sensor's first touch: fingertip -> rope at
 
 
 # ------------------------------------------------------------------ the overhand programme (sessions 5-7)
+@dataclass(frozen=True)
+class OverhandSteps:
+    """How many control steps (of 0.2 s) each segment of the overhand takes: a control step costs
+    48 physics steps of the 96-link rope (about 0.6 s of one CPU core), so these set the trial's
+    time (docs/benchmarks.md). A hold (``*_hold``) may be given 0 steps: it is left out; a move
+    needs at least one step."""
+
+    initial_hold: int = 2
+    left_close: int = 1
+    left_hold: int = 4
+    withdraw: int = 8
+    right_open: int = 2  # at most 30 mm a step: the shed must not begin before the hand is open
+    right_shed: int = 6
+    # session 10: the approach, the close and the set-down take 6 steps fewer than session 9's
+    # 5 / 4 / 3 / 3 / 2 + 8 (same knots on development seeds 20040-20059); the shed and action 1's
+    # holds shortened as well lost knots (the rope had not dropped off the right's fingers when
+    # the approach read where the strand hangs: docs/motions.md, "Session 10")
+    right_around: int = 4
+    right_behind: int = 3
+    right_centre: int = 2
+    right_close: int = 2
+    set_down_hold: int = 0
+    set_down: int = 6
+
+    def __post_init__(self) -> None:
+        for name, n in vars(self).items():
+            low = 0 if name.endswith("_hold") else 1
+            if not isinstance(n, int) or n < low:
+                raise ValueError(f"OverhandSteps.{name}: expected an int >= {low}, got {n!r}")
+
+
+#: the shipped step counts (the expert and the hand-crafted programme read them when they build a plan)
+STEPS = OverhandSteps()
+
 #: the knotting move: the left, holding the end laid in its finger gap, tips its fingers this
 #: far down (past the ~-60 deg at which a set turn starts to slide) and rises a little, so its turn
 #: slides off the fingertips over the end it holds; the box holds the turn's other side back
@@ -167,13 +202,11 @@ CENTRE_ADVANCE_M = 0.018  # after the sensor's first touch: fingertip -> rope at
 #: development seeds, -90 deg 37 of 40 ("Session 7")
 WITHDRAW_PITCH_RAD = math.radians(-90.0)
 WITHDRAW_RISE_M = 0.02
-WITHDRAW_STEPS = 8
 #: action 2's grasp (session 7's, shipped since session 9): the right lets go of the rope it has
 #: held since the start and sheds it as the left shed
 #: its turn (open, fingers tipped down, a little back and up): opened in place, the rope stayed
 #: draped over a finger and followed the hand (docs/motions.md, "Session 6")
 RIGHT_SHED_PITCH_RAD = math.radians(-80.0)
-RIGHT_SHED_STEPS = 6
 #: then, fingers level, it takes the strand that hangs below the knot at this height: the left arm,
 #: its fingers now pointing down, stands above its hand, which leaves room there (before the
 #: withdrawal, the left wrist hung where the strand is)
@@ -199,7 +232,6 @@ SET_DOWN_LEFT_M = 0.04
 #: the right TCP's height at the end of the set-down (20 cm down from the start's 0.32 m)
 SET_DOWN_RIGHT_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.12
 SET_DOWN_RIGHT_PITCH_RAD = 0.0
-SET_DOWN_STEPS = 8
 #: the strand below the knot in the nominal state (TrialSpec(randomise=False); the expert's log of
 #: `scripts/expert_dev.py --nominal --knot overhand --pattern 1`, session 9: link 84 at (0.473,
 #: 0.084, 0.865)): where the hand-crafted programme goes for it (the expert reads it from the state).
@@ -207,7 +239,9 @@ SET_DOWN_STEPS = 8
 NOMINAL_HANGING_M = (0.473, 0.084, HANGING_GRAB_Z_M)
 
 
-def overhand_knot_segments(other_side: bool = False, withdraw_phase: str = "action2") -> list[Segment]:
+def overhand_knot_segments(
+    other_side: bool = False, withdraw_phase: str = "action2", steps: OverhandSteps | None = None
+) -> list[Segment]:
     """The crossed start's knotting move (the right holds the rope, its tail laid along the left
     finger gap): action 1, the left closes on that end; then (``withdraw_phase``: action 2 in the
     shipped procedure, action 1 where action 2 is the right's grasp) it withdraws from its turn
@@ -215,25 +249,27 @@ def overhand_knot_segments(other_side: bool = False, withdraw_phase: str = "acti
 
     ``other_side`` is the negative control: the left pushes its fingers up and forward instead, so
     its turn stays on the fingers and the end never passes through it."""
+    st = steps or STEPS
     left, right = START["left"], START["right"]
     if other_side:
         out, label = left.moved(dx=0.03, dz=0.04, pitch_rad=math.radians(80.0)), "left_push_other_side"
     else:
         out, label = left.moved(dz=WITHDRAW_RISE_M, pitch_rad=WITHDRAW_PITCH_RAD), "left_withdraw"
     return [
-        Segment("initial", left, right, HOOK_M, CLOSED_M, 2, "hold"),
-        Segment("action1", left, right, CLOSED_M, CLOSED_M, 1, "left_close"),
-        Segment("action1", left, right, CLOSED_M, CLOSED_M, 4, "left_hold"),
-        Segment(withdraw_phase, out, right, CLOSED_M, CLOSED_M, WITHDRAW_STEPS, label),
+        Segment("initial", left, right, HOOK_M, CLOSED_M, st.initial_hold, "hold"),
+        Segment("action1", left, right, CLOSED_M, CLOSED_M, st.left_close, "left_close"),
+        Segment("action1", left, right, CLOSED_M, CLOSED_M, st.left_hold, "left_hold"),
+        Segment(withdraw_phase, out, right, CLOSED_M, CLOSED_M, st.withdraw, label),
     ]
 
 
-def right_shed_segments(left: HandPose, right: HandPose) -> list[Segment]:
+def right_shed_segments(left: HandPose, right: HandPose, steps: OverhandSteps | None = None) -> list[Segment]:
     """Action 2 begins: the right opens and tips its fingers down, so the rope it held slides off."""
+    st = steps or STEPS
     shed = right.moved(dx=-0.02, dz=0.03, pitch_rad=RIGHT_SHED_PITCH_RAD)
     return [
-        Segment("action2", left, right, CLOSED_M, RELEASE_M, 2, "right_open"),
-        Segment("action2", left, shed, CLOSED_M, RELEASE_M, RIGHT_SHED_STEPS, "right_shed"),
+        Segment("action2", left, right, CLOSED_M, RELEASE_M, st.right_open, "right_open"),
+        Segment("action2", left, shed, CLOSED_M, RELEASE_M, st.right_shed, "right_shed"),
     ]
 
 
@@ -244,40 +280,47 @@ def hanging_pregrasp(strand: np.ndarray) -> HandPose:
     return HandPose((x - TIP_FROM_TCP_M - HANGING_BACK_M, y, z), 0.0)
 
 
-def hanging_approach_segments(left: HandPose, strand: np.ndarray) -> list[Segment]:
+def hanging_approach_segments(
+    left: HandPose, strand: np.ndarray, steps: OverhandSteps | None = None
+) -> list[Segment]:
     """Action 2: the open right hand goes round behind the hanging strand (level, its own side
     first, so it does not sweep through the rope) to :func:`hanging_pregrasp`."""
+    st = steps or STEPS
     pre = hanging_pregrasp(strand)
     around = HandPose((pre.pos[0] - 0.04, -0.02, pre.pos[2]), 0.0)
     return [
-        Segment("action2", left, around, CLOSED_M, OPEN_M, 5, "right_around"),
-        Segment("action2", left, pre, CLOSED_M, OPEN_M, 4, "right_behind"),
+        Segment("action2", left, around, CLOSED_M, OPEN_M, st.right_around, "right_around"),
+        Segment("action2", left, pre, CLOSED_M, OPEN_M, st.right_behind, "right_behind"),
     ]
 
 
-def right_close_segments(left: HandPose, right: HandPose, advance_m: float = 0.0) -> list[Segment]:
+def right_close_segments(
+    left: HandPose, right: HandPose, advance_m: float = 0.0, steps: OverhandSteps | None = None
+) -> list[Segment]:
     """Action 2 ends: the right advances ``advance_m`` plus CENTRE_ADVANCE_M (fingertip -> the rope
     at the pads' centre) along its level approach, then closes."""
+    st = steps or STEPS
     at = right.moved(*(approach_vector(right.pitch_rad) * (advance_m + CENTRE_ADVANCE_M)))
     return [
-        Segment("action2", left, at, CLOSED_M, OPEN_M, 3, "right_centre"),
-        Segment("action2", left, at, CLOSED_M, CLOSED_M, 3, "right_close"),
+        Segment("action2", left, at, CLOSED_M, OPEN_M, st.right_centre, "right_centre"),
+        Segment("action2", left, at, CLOSED_M, CLOSED_M, st.right_close, "right_close"),
     ]
 
 
-def set_down_segments(left: HandPose, right: HandPose) -> list[Segment]:
+def set_down_segments(left: HandPose, right: HandPose, steps: OverhandSteps | None = None) -> list[Segment]:
     """Action 3: both hands hold still, then go down (the left SET_DOWN_LEFT_M, the right to
     SET_DOWN_RIGHT_Z_M, its fingers levelled) and set the knot between them down, where the judge
     lets go and tugs. Nothing lets go before the judge."""
+    st = steps or STEPS
     return [
-        Segment("action3", left, right, CLOSED_M, CLOSED_M, 2, "hold"),
+        Segment("action3", left, right, CLOSED_M, CLOSED_M, st.set_down_hold, "hold"),
         Segment(
             "action3",
             left.moved(dz=-SET_DOWN_LEFT_M),
             replace(right, pos=(*right.pos[:2], SET_DOWN_RIGHT_Z_M), pitch_rad=SET_DOWN_RIGHT_PITCH_RAD),
             CLOSED_M,
             CLOSED_M,
-            SET_DOWN_STEPS,
+            st.set_down,
             "set_down",
         ),
     ]
@@ -287,6 +330,7 @@ def overhand_segments(
     other_side: bool = False,
     action2_grasp: bool = True,
     hanging: tuple[float, float, float] = NOMINAL_HANGING_M,
+    steps: OverhandSteps | None = None,
 ) -> list[Segment]:
     """The whole overhand as fixed segments (the hand-crafted programme; the expert builds the same
     moves from the state).
@@ -296,16 +340,16 @@ def overhand_segments(
     ``hanging``, advancing a fixed HANGING_BACK_M where the expert creeps on the proximity sensor;
     action 3, the set-down. Without it (session 8's procedure): action 1 the left's close, action
     2 its withdrawal, action 3 the set-down, the right holding the rope it held from the start
-    throughout."""
-    segs = overhand_knot_segments(other_side, "action1" if action2_grasp else "action2")
+    throughout. ``steps``: each segment's control steps (default :data:`STEPS`)."""
+    segs = overhand_knot_segments(other_side, "action1" if action2_grasp else "action2", steps)
     left, right = segs[-1].left, segs[-1].right
     if not action2_grasp:
-        return segs + set_down_segments(left, right)
-    segs += right_shed_segments(left, right)
-    approach = hanging_approach_segments(left, np.asarray(hanging, dtype=float))
+        return segs + set_down_segments(left, right, steps)
+    segs += right_shed_segments(left, right, steps)
+    approach = hanging_approach_segments(left, np.asarray(hanging, dtype=float), steps)
     segs += approach
-    segs += right_close_segments(left, approach[-1].right, advance_m=HANGING_BACK_M)
-    return segs + set_down_segments(left, segs[-1].right)
+    segs += right_close_segments(left, approach[-1].right, advance_m=HANGING_BACK_M, steps=steps)
+    return segs + set_down_segments(left, segs[-1].right, steps)
 
 
 # ------------------------------------------------------------------ the Ian-knot programme (bowknot)

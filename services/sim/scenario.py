@@ -55,11 +55,15 @@ class SceneGeometry:
     initial_opening_m: float = 0.005
     wrap_turns: float = 1.0
     wrap_advance_m: float = 0.006  # along the fingers per turn: the turn lies beside itself
-    # the overhand's left turn in patterns 1 and 3 (across the fingers): a helix with this pitch.
+    # the overhand's left turn in pattern 1 (across the fingers at their base): a helix with this pitch.
     # Laid with 6 mm (the rope's diameter and 1 mm), the settle inverted the helix on about 1
     # development seed in 9 (its two ends slipped past each other at the palm face) and the
     # knotting move then leaves an unknot (the turn's other handedness; docs/motions.md, "Session 8")
     hook_advance_m: float = 0.010
+    # pattern 3's turn (near the fingertips) with 10 mm still settled inverted on 4 of 60
+    # development seeds (20100-20159: 20104, 20106, 20129, 20143 read no trefoil after the
+    # withdrawal); laid with 14 mm, none of the 60 did (docs/motions.md, "Session 10")
+    hook_tip_advance_m: float = 0.014
     hook_diagonal_advance_m: float = 0.014  # pattern 2: the turn runs diagonally across the fingers
     # fingers point forward and this much upward at the start, like hooks: at 75 deg the wrists are
     # well clear of the table and a turn stays on the fingers (session 4's leads); pitched down
@@ -294,7 +298,7 @@ def initial_rope_polyline(
         left_along, left_advance = {
             1: (g.hook_base_m, g.hook_advance_m),
             2: (g.hook_base_m, g.hook_diagonal_advance_m),
-            3: (g.hook_tip_m, g.hook_advance_m),
+            3: (g.hook_tip_m, g.hook_tip_advance_m),
         }[spec.pattern or 1]
     twist = g.bow_twist_rad if bow else g.twist_rad
     mirrored = not bow and g.overhand_left_turn_mirrored
