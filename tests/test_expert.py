@@ -22,7 +22,7 @@ from knotlab.policy.handcrafted import HandcraftedPolicy
 from knotlab.sim.scenario import SceneGeometry
 from knotlab.sim.world import World, WorldConfig
 
-# real knot trials: a module-scoped fixture runs four (about 50 s of one core each since action 2's
+# real knot trials: a module-scoped fixture runs four (about 40 s of one core each since action 2's
 # grasp), and its time counts against the first test that asks for it
 pytestmark = pytest.mark.timeout(1200)
 

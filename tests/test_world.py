@@ -164,6 +164,22 @@ def test_the_left_turn_settles_with_the_handedness_that_ties_the_overhand(world:
     assert sum(k == "trefoil" for k in readings.values()) >= 4, readings
 
 
+# development seeds on which pattern 3's tip turn, laid with a 10 mm pitch (sessions 8-9), read no
+# trefoil after the withdrawal, nor with its end pushed through it (unknot on all 4)
+TIP_TURN_LOST_AT_10MM = (20104, 20106, 20129, 20143)
+
+
+def test_the_tip_turn_of_pattern_3_settles_with_the_handedness_that_ties_the_overhand(world: World) -> None:
+    """Pattern 3's turn lies near the fingertips; with its 14 mm pitch (`hook_tip_advance_m`) the
+    end pushed through it gives a trefoil on the seeds where 10 mm gave none (docs/motions.md,
+    "Session 10"). 4 of 4 on the reference machine; 3 asserted, a margin for other machines."""
+    readings = {}
+    for seed in TIP_TURN_LOST_AT_10MM:
+        world.reset(TrialSpec(f"tip-{seed}", knot="overhand", pattern=3, seed=seed))
+        readings[seed] = _knot_with_the_end_pushed_through_the_left_turn(world)
+    assert sum(k == "trefoil" for k in readings.values()) >= 3, readings
+
+
 def test_the_end_pushed_through_a_turn_wound_the_other_way_is_no_knot() -> None:
     """The control of the test above: the same reading with the turn wound the other way round the
     fingers (sessions 1-4's winding) is an unknot, so the reading sees the turn's handedness."""

@@ -9,7 +9,8 @@ control step, until its fingertip sensor sees the rope (closed on the proximity 
 closes, and backs off and tries again if the state says it missed; action 3, the set-down. Shipped
 since session 9 (with the 2.2 m handed-over stretch, ``SceneGeometry.handover_base_length_m``).
 ``action2_grasp=False`` is session 8's procedure: the right holds the rope it held from the start
-throughout, and action 2 is the withdrawal (no grasp).
+throughout, and action 2 is the withdrawal (no grasp). ``steps`` gives the overhand's control
+steps per segment (:class:`~.motions.OverhandSteps`, default ``motions.STEPS``).
 Bowknot: the Ian-knot programme with its
 grasp points read from the rope's true link positions and the right hand's creep in action 2 closed
 on the proximity sensor (it ties nothing yet).
