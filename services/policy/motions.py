@@ -176,8 +176,8 @@ class OverhandSteps:
     right_shed: int = 6
     # session 10: the approach, the close and the set-down take 8 steps fewer than session 9's
     # 5 / 4 / 3 / 3 / 2 + 8 (20/20 on development seeds 20040-20059). Shortened as well, the open
-    # and the shed left the rope on the right's fingers when the approach read where the strand
-    # hangs (grasps missed), and the shed with action 1's holds lost 2 knots of 11
+    # and the shed left the strand 12-16 cm high when the approach read where it hangs (grasps
+    # missed), and the shed with action 1's holds lost 2 knots of 11
     # (docs/motions.md, "Session 10")
     right_around: int = 4
     right_behind: int = 3
