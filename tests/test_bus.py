@@ -78,10 +78,17 @@ def test_two_stacks_do_not_hear_each_other(tmp_path, procs: Procs) -> None:
         procs.start([PY, "-m", "knotlab.sim.service"], env_a)
         procs.start([PY, "-m", "knotlab.policy.service"], env_b)
         with Bus(load_settings(env_a), service="a") as a, Bus(load_settings(env_b), service="b") as b:
-            assert wait_until(lambda: a.live_services() and b.live_services(), 20)
-            time.sleep(0.5)
-            assert [k for k, _ in a.live_services()] == ["sim"]
-            assert [k for k, _ in b.live_services()] == ["policy"]
+            # A liveliness query answers empty when it times out on a loaded machine (CI ran the
+            # suite two tests at a time beside a sim): poll until each stack sees its own service,
+            # then read both several times, every reading of each a stack's own kind only.
+            def kinds(bus: Bus) -> list[str]:
+                return [k for k, _ in bus.live_services(timeout_s=3.0)]
+
+            assert wait_until(lambda: kinds(a) == ["sim"] and kinds(b) == ["policy"], 30)
+            for _ in range(3):
+                time.sleep(0.3)
+                seen_a, seen_b = kinds(a), kinds(b)
+                assert "policy" not in seen_a and "sim" not in seen_b, (seen_a, seen_b)
             # data does not cross either: b publishes on a's key layout, a hears nothing
             key_a = a.keys.trial("x", "event")
             sub = a.subscribe_fifo(key_a)
