@@ -648,6 +648,64 @@ def _subdivided(pts: np.ndarray, at_least: int = 4) -> np.ndarray:
     return pts
 
 
+@dataclass(frozen=True)
+class SlippedEnds:
+    """Where an open rope whose whole is unknotted is slipped from each end (session 11).
+
+    ``from_first``: the cut points ``b`` at which the piece from the first end to ``b`` is knotted;
+    ``from_last``: those at which the piece from ``b`` to the last end is. A slipped overhand is
+    knotted on one side of its bight only; a bow (both ends slipped: two bights, each pulled
+    through the other's turn) on both sides, each over its own bight's rope. Empty when the whole
+    rope is knotted (then it is no slip knot at all)."""
+
+    whole: KnotReport
+    from_first: tuple[int, ...]
+    from_last: tuple[int, ...]
+    stride: int
+
+    def bight(self, end: str) -> tuple[int, int] | None:
+        """The longest run of consecutive cut points (``stride`` apart) slipped from ``end``
+        ("first" or "last"): the bight's rope, (first index, last index), or None."""
+        cuts = self.from_first if end == "first" else self.from_last
+        best: tuple[int, int] | None = None
+        start = prev = None
+        for b in (*cuts, None):
+            if b is not None and prev is not None and b - prev <= self.stride:
+                prev = b
+                continue
+            if start is not None and (best is None or prev - start > best[1] - best[0]):
+                best = (start, prev)
+            start = prev = b
+        return best
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "whole": self.whole.to_dict(),
+            "bight_from_first": self.bight("first"),
+            "bight_from_last": self.bight("last"),
+        }
+
+
+def slipped_ends(
+    points: np.ndarray, stride: int = 2, projections: int = 5, seed: int = 0, closure: str = "sphere"
+) -> SlippedEnds:
+    """Cut an open centreline at every ``stride``-th interior point and read both pieces (see
+    :class:`SlippedEnds`); about 0.6 s for 150 points."""
+    pts = _as_curve(points)
+    whole = analyse(pts, projections=projections, seed=seed, closure=closure)
+    first: list[int] = []
+    last: list[int] = []
+    if whole.knot == "unknot":
+        for b in range(2, len(pts) - 2, stride):
+            piece = analyse(_subdivided(pts[: b + 1]), projections=projections, seed=seed, closure=closure)
+            if piece.knot != "unknot":
+                first.append(b)
+            piece = analyse(_subdivided(pts[b:][::-1]), projections=projections, seed=seed, closure=closure)
+            if piece.knot != "unknot":
+                last.append(b)
+    return SlippedEnds(whole, tuple(first), tuple(last), stride)
+
+
 def bight_apex(points: np.ndarray) -> int:
     """Index of the point farthest from the straight line through the two ends (never an end itself)."""
     pts = _as_curve(points)

@@ -1,9 +1,9 @@
 """The scripted knotting policies, judged only by the world's judge (docs/motions.md).
 
-The overhand (pattern 1, the crossed start) ties judged knots: its rate is measured on the
-evaluation seeds in docs/results.md; here a few development seeds keep one real success in the
-suite, asserted as a count with a margin, and the negative controls run on a seed that knots. The
-other knots and patterns do not tie yet: strict xfails carrying the measured numbers.
+The overhand (the crossed start) and the bowknot (the crossed bights) tie judged knots: their rates
+are measured on the evaluation seeds in docs/results.md; here a few development seeds keep one real
+success of each in the suite, asserted as a count with a margin, and the negative controls run on
+seeds that knot.
 """
 
 from __future__ import annotations
@@ -26,11 +26,6 @@ from knotlab.sim.world import World, WorldConfig
 # grasp), and its time counts against the first test that asks for it
 pytestmark = pytest.mark.timeout(1200)
 
-NOT_YET = (
-    "measured (session 5): the bowknot's Ian-knot programme 0/1 on seed 20001 (the left arm cannot "
-    "reach the right tail without closing in on the right hand); overhand patterns 2 and 3 not yet "
-    "knotting reliably on the crossed start (docs/results.md)"
-)
 #: development seeds on which the expert's pattern-1 overhand knotted on the reference machine
 #: (docs/motions.md, "Session 6"); picked to keep a real success in the suite, not to measure a rate
 OVERHAND_SEEDS = (20000, 20001, 20002, 20003)
@@ -100,16 +95,15 @@ def knotting_seed(overhand_runs):
     pytest.xfail("the expert knotted on none of the development seeds, so the controls show nothing")
 
 
-# Slow (40 s a trial on the session-4 rope) and, until a motion knots, three more full trials that
-# show what pattern 1 already shows: run them with `pytest -m slow` (issue 11 brings them back).
+# Slow: full trials of what the evaluation measures (docs/results.md), run with `pytest -m slow`.
 @pytest.mark.slow
-@pytest.mark.parametrize(("knot", "pattern"), [("overhand", 2), ("overhand", 3), ("bowknot", None)])
-@pytest.mark.xfail(strict=True, reason=NOT_YET)
-def test_expert_ties_the_knot(world, knot, pattern):
-    result = run_trial(
-        world, ExpertPolicy(), TrialSpec(f"exp-{knot}", knot=knot, pattern=pattern, seed=20001)
-    )
-    assert result.success, result.reason
+@pytest.mark.parametrize("pattern", [2, 3])
+def test_expert_ties_the_overhand_patterns_2_and_3(world, pattern):
+    results = [
+        run_trial(world, ExpertPolicy(), TrialSpec(f"exp-oh{pattern}-{s}", pattern=pattern, seed=s))
+        for s in OVERHAND_SEEDS[:2]
+    ]
+    assert any(r.success for r in results), [r.reason for r in results]
 
 
 def test_expert_ties_the_overhand_pattern_1(overhand_runs):
@@ -326,3 +320,53 @@ def test_the_action_2_grasp_takes_the_strand_below_the_knot(world):
         ]
         taken.append(bool(made) and made[-1] >= links - mo.HANGING_SEARCH_LINKS - 2)
     assert sum(taken) >= 1, taken
+
+
+#: development seeds on which the expert's bowknot was judged a bow on the reference machine
+#: (session 11, docs/motions.md "The bowknot"); picked to keep a real success in the suite
+BOW_SEEDS = (20001, 20002, 20004)
+
+
+@pytest.fixture(scope="module")
+def bow_runs(world):
+    return [
+        (seed, run_trial(world, ExpertPolicy(), TrialSpec(f"exp-bow-{seed}", knot="bowknot", seed=seed)))
+        for seed in BOW_SEEDS
+    ]
+
+
+def test_expert_ties_the_bowknot(bow_runs):
+    # 3 of 3 on the reference machine; at least 1 asserted, a margin for other machines' physics
+    outcomes = {seed: (r.success, r.knot_found, r.reason) for seed, r in bow_runs}
+    assert sum(ok for ok, _, _ in outcomes.values()) >= 1, outcomes
+    for _, r in bow_runs:
+        if r.success:  # a bow is a slip knot already as the hands hold it, not made by the judge
+            assert r.invariants["held"]["slip"] and r.knot_found == "bow"
+
+
+def test_the_bowknot_with_one_bight_not_passed_is_no_bow(world, bow_runs):
+    # the right keeps its turn on its fingers (it does not withdraw): only the left's bight passes
+    # through a turn, a slip knot with one bight at most, on a seed that bowed
+    seed = next((s for s, r in bow_runs if r.success), None)
+    if seed is None:
+        pytest.xfail("no bow on the development seeds here, so the control shows nothing")
+    result = run_trial(
+        world,
+        ExpertPolicy(bow_withdraw=(True, False)),
+        TrialSpec(f"bow-one-{seed}", knot="bowknot", seed=seed),
+    )
+    assert not result.success and result.knot_found != "bow", result.reason
+
+
+def test_bow_step_counts_are_checked_and_the_handcrafted_plays_the_experts_moves():
+    with pytest.raises(ValueError, match="BowSteps.withdraw"):
+        mo.BowSteps(withdraw=0)
+    steps = mo.BowSteps(final_hold=0)
+    assert len(mo.bowknot_segments(steps)) == len(mo.bowknot_segments())
+    n = sum(seg.steps for seg in mo.bowknot_segments())
+    assert n == sum(vars(mo.BOW_STEPS).values())
+    from knotlab.policy.handcrafted import program
+
+    prog = program("bowknot", None)
+    assert len(prog) == n
+    assert [p for p, _ in prog][:: n - 1] == ["initial", "action3"]

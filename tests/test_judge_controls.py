@@ -146,3 +146,35 @@ def test_slipped_overhand_is_a_slip_knot_not_an_overhand(world: World) -> None:
     slip = [bool(r.invariants["before_tug"]["slip"]) for r in results]
     assert sum(not_overhand) >= 4, [r.reason for r in results]
     assert sum(slip) >= 4, slip
+
+
+def _slipped_round_the_box(world: World) -> np.ndarray:
+    """Geometry only: the overhand's settled crossed start with its end replaced by a bight whose
+    apex is pushed 7 cm on through the left turn (toward the palm) and whose second leg comes back
+    out past the fingertips and hangs: the slipped overhand, tied round the box, that passing a
+    bight instead of the end through the turn would make."""
+    q = world._servo
+    frame = rb.fk("left", q[rb.arm_slice("left")], "tcp")
+    approach, side = frame[:3, 2], frame[:3, 1]
+    line = world.rope.centreline()
+    end = line[-1]
+    leg1 = np.array([end - approach * d for d in np.linspace(0.01, 0.07, 7)])
+    leg2 = leg1[::-1] + side * 0.015
+    out = np.array([end + side * 0.015 + approach * d for d in np.linspace(0.0, 0.06, 6)])
+    hang = np.array([out[-1] - np.array([0.0, 0.0, d]) for d in np.linspace(0.02, 0.3, 8)])
+    return np.vstack([line, leg1, leg2, out, hang])
+
+
+def test_a_slipped_overhand_tied_round_the_box_is_a_slip_knot_not_a_bow(world: World) -> None:
+    """A slipped overhand whose standing part runs round the box is slipped from one end only: a
+    slip knot with one bight, no bow (sessions 1-10 counted the loop round the box as a bow's second
+    loop). 3 of 3 on the reference machine, 2 asserted."""
+    from knotlab.sim.judge import JudgeSettings, _bights, _ends
+
+    settings, readings = JudgeSettings(), []
+    for seed in (20000, 20001, 20002):
+        world.reset(TrialSpec(f"slipped-box-{seed}", knot="overhand", pattern=1, seed=seed))
+        line = _slipped_round_the_box(world)
+        ends = _ends(line, settings, seed)
+        readings.append((ends.whole.knot, len(_bights(ends, 0.02, settings))))
+    assert sum(r == ("unknot", 1) for r in readings) >= 2, readings

@@ -725,3 +725,27 @@ def test_a_knot_reading_that_rests_on_an_open_end_is_not_robust() -> None:
         assert topology.robust_knot(joints, trim=3).knot == knot, kind
     with pytest.raises(topology.TopologyError, match="too short"):
         topology.robust_knot(fooled[:8], trim=3)
+
+
+def test_slipped_ends_tell_a_slipped_overhand_from_a_knot_and_a_straight_rope() -> None:
+    """A slipped overhand is slipped from one end only, over the rope of its bight; a knotted rope and
+    a straight one are slipped from neither (a bow, slipped from both, is read in the world's tests)."""
+    from knotlab.sim.rope import prebuilt_curve
+    from knotlab.topology import slipped_ends
+
+    curve = prebuilt_curve("slipped-overhand")
+    pts = curve.points[:: max(1, len(curve.points) // 150)]
+    slipped = slipped_ends(pts, stride=2, projections=5, seed=1)
+    # a run of one or two cut points is a projection's noise (the judge asks for 6 cm of rope)
+    runs = {end: slipped.bight(end) for end in ("first", "last")}
+    sides = [end for end, r in runs.items() if r is not None and r[1] - r[0] >= 2 * slipped.stride]
+    assert slipped.whole.knot == "unknot" and len(sides) == 1, slipped.to_dict()
+    run = slipped.bight(sides[0])
+    apex = curve.landmarks["apex"] * (len(pts) - 1)
+    assert run[0] <= apex <= run[1] + slipped.stride, (run, apex)
+    for kind in ("overhand", "straight"):
+        c = prebuilt_curve(kind).points
+        other = slipped_ends(c[:: max(1, len(c) // 150)], projections=5, seed=1)
+        assert all(
+            r is None or r[1] - r[0] < 2 * other.stride for r in (other.bight("first"), other.bight("last"))
+        ), (kind, other.to_dict())

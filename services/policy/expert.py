@@ -11,9 +11,11 @@ since session 9 (with the 2.2 m handed-over stretch, ``SceneGeometry.handover_ba
 ``action2_grasp=False`` is session 8's procedure: the right holds the rope it held from the start
 throughout, and action 2 is the withdrawal (no grasp). ``steps`` gives the overhand's control
 steps per segment (:class:`~.motions.OverhandSteps`, default ``motions.STEPS``).
-Bowknot: the Ian-knot programme with its
-grasp points read from the rope's true link positions and the right hand's creep in action 2 closed
-on the proximity sensor (it ties nothing yet).
+Bowknot (session 11, the crossed-bights start: docs/motions.md, "The bowknot"): action 1, the
+left closes on the bight laid along its finger gap; action 2, the right closes on its own (each
+close checked from the state and made again if it missed); action 3, both withdraw from their turns
+together, which passes each bight through a turn, and draw apart. There is no proximity-guided
+grasp in the bowknot yet: the right's bight is laid in its gap.
 
 It knows the world only through Observations and the privileged State (never ``knotlab.sim``).
 Safety: no target is sent that brings the two grippers' envelopes closer than
@@ -33,14 +35,12 @@ from knotlab.messages import Command, Observation, State, TrialSpec
 from . import motions as mo
 from .base import Policy
 
-RIGHT_TAIL_LINKS = 14  # the last links of the rope hang from the right hand as its tail
-#: an overhand grasp (the left's on the end, the right's in action 2) is tried again this often
+#: a grasp (the left's on the end, the right's in action 2, the bowknot's closes) is tried again this often
 GRASP_RETRIES = 2
-LYING_BELOW_RIGHT_TCP_M = 0.10  # action 1 grabs the right tail this far below the right hand
 
 
 class ExpertPolicy(Policy):
-    """Scripted Ian-knot motion adapted to the privileged state (see docs/motions.md)."""
+    """The scripted knotting motions adapted to the privileged state (see docs/motions.md)."""
 
     name = "expert"
     privileged = True
@@ -51,9 +51,14 @@ class ExpertPolicy(Policy):
         other_side: bool = False,
         action2_grasp: bool = True,
         steps: mo.OverhandSteps | None = None,
+        bow_steps: mo.BowSteps | None = None,
+        bow_withdraw: tuple[bool, bool] = (True, True),
     ):
         self.safety_m = safety_m
         self.steps = steps or mo.STEPS  # the overhand's control steps per segment
+        self.bow_steps = bow_steps or mo.BOW_STEPS
+        # the bowknot's negative controls: a hand (left, right) that does not withdraw passes no bight
+        self.bow_withdraw = bow_withdraw
         self.other_side = other_side  # the negative control: the rope passes the loop from the other side
         # action 2's proximity-guided grasp by the right (shipped since session 9); False: session
         # 8's procedure, the right holding the rope it held from the start throughout
@@ -92,17 +97,9 @@ class ExpertPolicy(Policy):
                 ]
             self.plan.append(lambda: mo.set_down_segments(self.player.left, self.player.right, self.steps))  # type: ignore[union-attr]
             return
-        # the programme: Segments, or callables that build segments from the state when reached
-        self.plan: list[mo.Segment | Callable[[], list[mo.Segment]]] = [
-            mo.Segment("initial", mo.START["left"], mo.START["right"], mo.HOOK_M, mo.HOOK_M, 2, "hold"),
-            *mo.cross_segments(),
-            self._plan_left_grab,
-            lambda: [mo.shed_segment(self.player.left, self.player.right, self.other_side)],  # type: ignore[union-attr]
-            self._plan_right_reach,
-            self._creep(None, mo.PROXIMITY_MAX_M),
-            self._plan_right_close,
-            lambda: mo.pull_apart_segments(self.player.left, self.player.right),  # type: ignore[union-attr]
-        ]
+        # the bowknot (the crossed-bights start): fixed moves, each close checked from the state
+        segs = mo.bowknot_segments(self.bow_steps, self.bow_withdraw)
+        self.plan = [*segs[:3], self._check_left_grasp, *segs[3:5], self._check_bow_right_grasp, *segs[5:]]
 
     def observe_state(self, state: State) -> None:
         self.state = state
@@ -202,39 +199,20 @@ class ExpertPolicy(Policy):
             self._check_right_grasp,  # type: ignore[list-item]
         ]
 
-    def _plan_left_grab(self) -> list[mo.Segment]:
-        pts = self._rope()
-        assert self.player is not None
-        tail = pts[-RIGHT_TAIL_LINKS:]
-        z_want = self.player.right.pos[2] - LYING_BELOW_RIGHT_TCP_M
-        order = np.argsort(np.abs(tail[:, 2] - z_want))
-        # adapt: the nearest tail link at the wanted height whose grab keeps the hands apart
-        for i in order[:6]:
-            segs = mo.left_grab_segments(tail[i], self.player.right)
-            q = mo.solve(segs[1].left, segs[1].right, mo.OPEN_M, mo.HOOK_M, self.player.q)
-            if rb.gripper_clearance_m(q) >= self.safety_m:
-                self.log.append(
-                    f"lying link {len(pts) - RIGHT_TAIL_LINKS + int(i)} at {np.round(tail[i], 3)}"
-                )
-                return segs
-        self.log.append("no safe lying grab; action 1 skipped")
-        return []
-
-    def _plan_right_reach(self) -> list[mo.Segment]:
-        pts = self._rope()
-        assert self.player is not None
-        end = pts[-1]
-        self.hanging = end
-        self.log.append(f"hanging end at {np.round(end, 3)}")
-        return mo.right_reach_segments(self.player.left, end)
-
-    def _plan_right_close(self) -> list[mo.Segment]:
-        assert self.player is not None
-        a = mo.approach_vector(self.player.right.pitch_rad)
-        at = self.player.right.moved(*(a * mo.CENTRE_ADVANCE_M))
+    def _check_bow_right_grasp(self) -> list[mo.Segment]:
+        """The bowknot's right close made no grasp: open a little, close again (as the left's)."""
+        assert self.state is not None and self.player is not None
+        if self.state.grasped_link[1] >= 0 or self.right_retries >= GRASP_RETRIES:
+            self.log.append(
+                f"right holds link {self.state.grasped_link[1]} after {self.right_retries} retries"
+            )
+            return []
+        self.right_retries += 1
+        left, right = self.player.left, self.player.right
         return [
-            mo.Segment("action2", self.player.left, at, mo.CLOSED_M, mo.OPEN_M, 3, "right_centre"),
-            mo.Segment("action2", self.player.left, at, mo.CLOSED_M, mo.CLOSED_M, 3, "right_close"),
+            mo.Segment("action2", left, right, mo.CLOSED_M, mo.HOOK_M + 0.003, 1, "right_reopen"),
+            mo.Segment("action2", left, right, mo.CLOSED_M, mo.CLOSED_M, 3, "right_close_again"),
+            self._check_bow_right_grasp,  # type: ignore[list-item]
         ]
 
     # ------------------------------------------------------------------ stepping

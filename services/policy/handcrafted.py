@@ -2,8 +2,9 @@
 
 One programme per knot and overhand pattern, built once and played open loop: no state, no
 proximity feedback. The overhand is :func:`motions.overhand_segments`: the expert's moves without
-its grasp check and retries; the bowknot is the Ian-knot programme from the grasp points the expert
-finds in the nominal state (``motions.NOMINAL_GRABS``), action 2 advancing a fixed distance.
+its grasp check and retries, action 2 going for the strand where it hangs in the nominal state and
+advancing a fixed distance; the bowknot is :func:`motions.bowknot_segments`, the expert's moves
+without its grasp checks.
 Deterministic: the same spec gives the same commands.
 """
 
@@ -18,46 +19,22 @@ from knotlab.messages import Command, Observation, TrialSpec
 from . import motions as mo
 from .base import Policy, PolicyError
 
-FIXED_CREEP_M = 0.03  # action 2's advance toward the hanging rope, as tuned on the nominal state
-
 
 @functools.lru_cache(maxsize=8)
 def program(knot: str, pattern: int | None) -> tuple[tuple[str, np.ndarray], ...]:
     """The fixed (phase, 14 joint targets) sequence of a knot and pattern, from the start posture."""
-    key = (knot, pattern if knot == "overhand" else None)
-    if key not in mo.NOMINAL_GRABS and not (knot == "overhand" and pattern in (1, 2, 3)):
-        raise PolicyError(f"handcrafted: no programme for {key}")
+    if not (knot == "bowknot" or (knot == "overhand" and pattern in (1, 2, 3))):
+        raise PolicyError(f"handcrafted: no programme for {(knot, pattern)}")
     q0 = mo.solve(mo.START["left"], mo.START["right"], mo.HOOK_M, mo.HOOK_M, mo.rb.HOME_Q)
     player = mo.SegmentPlayer(q0, mo.START["left"], mo.START["right"], (mo.HOOK_M, mo.HOOK_M))
     out: list[tuple[str, np.ndarray]] = []
-
-    def play(segs: list[mo.Segment]) -> None:
-        for seg in segs:
-            player.start(seg)
-            while player.busy:
-                out.append((seg.phase, player.next_q()))
-
-    if knot == "overhand":
-        # the same for every pattern: the grasp points lie on the rope laid by the right hand
-        play(mo.overhand_segments())
-        for _, q in out:
-            q.setflags(write=False)
-        return tuple(out)
-    grabs = mo.NOMINAL_GRABS[key]
-    play([mo.Segment("initial", mo.START["left"], mo.START["right"], mo.HOOK_M, mo.HOOK_M, 2, "hold")])
-    play(mo.cross_segments())
-    play(mo.left_grab_segments(np.array(grabs.lying_m), player.right))
-    play([mo.shed_segment(player.left, player.right)])
-    play(mo.right_reach_segments(player.left, np.array(grabs.hanging_m)))
-    a = mo.approach_vector(player.right.pitch_rad)
-    at = player.right.moved(*(a * (FIXED_CREEP_M + mo.CENTRE_ADVANCE_M)))
-    play(
-        [
-            mo.Segment("action2", player.left, at, mo.CLOSED_M, mo.OPEN_M, 5, "right_in"),
-            mo.Segment("action2", player.left, at, mo.CLOSED_M, mo.CLOSED_M, 3, "right_close"),
-        ]
-    )
-    play(mo.pull_apart_segments(player.left, player.right))
+    # the overhand is the same for every pattern: the grasp points lie on the rope laid by the right
+    # hand; the bowknot's moves read nothing from the state, so they are the expert's without its
+    # grasp checks
+    for seg in mo.overhand_segments() if knot == "overhand" else mo.bowknot_segments():
+        player.start(seg)
+        while player.busy:
+            out.append((seg.phase, player.next_q()))
     for _, q in out:
         q.setflags(write=False)
     return tuple(out)

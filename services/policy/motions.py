@@ -161,6 +161,14 @@ CENTRE_ADVANCE_M = 0.018  # after the sensor's first touch: fingertip -> rope at
 
 
 # ------------------------------------------------------------------ the overhand programme (sessions 5-7)
+def _check_steps(steps: object) -> None:
+    """A step-count dataclass's fields: ints, >= 1 for a move, >= 0 for a hold (``*_hold``)."""
+    for name, n in vars(steps).items():
+        low = 0 if name.endswith("_hold") else 1
+        if not isinstance(n, int) or n < low:
+            raise ValueError(f"{type(steps).__name__}.{name}: expected an int >= {low}, got {n!r}")
+
+
 @dataclass(frozen=True)
 class OverhandSteps:
     """How many control steps (of 0.2 s) each segment of the overhand takes: a control step costs
@@ -187,10 +195,7 @@ class OverhandSteps:
     set_down: int = 6
 
     def __post_init__(self) -> None:
-        for name, n in vars(self).items():
-            low = 0 if name.endswith("_hold") else 1
-            if not isinstance(n, int) or n < low:
-                raise ValueError(f"OverhandSteps.{name}: expected an int >= {low}, got {n!r}")
+        _check_steps(self)
 
 
 #: the shipped step counts (the expert and the hand-crafted programme read them when they build a plan)
@@ -353,102 +358,69 @@ def overhand_segments(
     return segs + set_down_segments(left, segs[-1].right, steps)
 
 
-# ------------------------------------------------------------------ the Ian-knot programme (bowknot)
-#: fingers pitched up this much while they grab: steeper than the 38 deg at which the rope's turn
-#: slides toward the palm, so the turn lies at the finger base whatever the pattern (within reach)
-GRAB_PITCH_RAD = math.radians(40.0)
-#: fingers pitched down this much to let the turn slide off the fingertips over the grasped rope
-SHED_PITCH_RAD = math.radians(-50.0)
-
-
-@dataclass(frozen=True)
-class GrabPoints:
-    """Where the programme grabs the rope (world, m): what the expert reads from the privileged state
-    and the hand-crafted programme fixes at the nominal state's values."""
-
-    lying_m: tuple[float, float, float]  # action 1: the right tail where the left gripper takes it
-    hanging_m: tuple[float, float, float]  # action 2: the hanging end the right gripper goes for
-
-
-#: measured on the nominal state (TrialSpec(randomise=False)) with scripts/expert_dev.py --nominal-grabs
-NOMINAL_GRABS = {
-    ("bowknot", None): GrabPoints((0.455, -0.063, 0.80), (0.40, 0.10, 0.80)),
-}
-
-
 def approach_vector(pitch_rad: float) -> np.ndarray:
     """The approach axis (world) of a hand pointing forward, pitched ``pitch_rad`` up."""
     return HandPose((0.0, 0.0, 0.0), pitch_rad).approach()
 
 
-def cross_segments() -> list[Segment]:
-    """Action 1, first half: the right hand carries its rope toward the middle (its tail, now longer,
-    hangs in front of the body's centre line), the left hand pitches its fingers up, opens inside its
-    turn and draws back to make room."""
-    left = START["left"].moved(dx=-0.10, dy=-0.05, dz=-0.08, pitch_rad=GRAB_PITCH_RAD)
-    right = START["right"].moved(dy=0.15)
+# ------------------------------------------------------------------ the bowknot (session 11)
+@dataclass(frozen=True)
+class BowSteps:
+    """Control steps (of 0.2 s) of the bowknot's segments; a hold (``*_hold``) may be 0 (left
+    out), a move needs at least one step."""
+
+    initial_hold: int = 2
+    left_close: int = 1
+    left_hold: int = 1
+    right_close: int = 1
+    right_hold: int = 2
+    # both withdraw at once over 12 steps: one after the other, the second hand's grasp slipped as
+    # it withdrew (the first hand's pull on the rope), and over 8 steps a grasp slipped too
+    # (development seed 20000, docs/motions.md, "The bowknot")
+    withdraw: int = 12
+    apart: int = 4
+    final_hold: int = 2
+
+    def __post_init__(self) -> None:
+        _check_steps(self)
+
+
+#: the shipped step counts of the bowknot
+BOW_STEPS = BowSteps()
+#: action 3 of the bowknot: both hands tip their fingers straight down in place (no rise: with the
+#: overhand's 2 cm, or more, a hand's grasp slipped as the other's turn came off), so each turn
+#: slides off its fingertips over the bight the hand holds; then they draw apart this much each
+#: (outward), which pulls the two bights apart and tightens the bow before anything lets go
+BOW_WITHDRAW_RISE_M = 0.0
+BOW_APART_M = 0.06
+BOW_APART_DROP_M = 0.0
+
+
+def bowknot_segments(
+    steps: BowSteps | None = None, withdraw: tuple[bool, bool] = (True, True)
+) -> list[Segment]:
+    """The bowknot from the crossed-bights start (scenario ``bow_crossed_bights``): each hand has a
+    turn on its fingers and the other tail's bight laid along its finger gap. Action 1, the left
+    closes on its bight; action 2, the right closes on its bight; action 3, both withdraw from their
+    turns together (fingers straight down), so each turn slides over the bight that hand holds (the
+    Ian knot's two loops, each pulled through the other's), then they draw apart.
+
+    ``withdraw`` (left, right) is for the negative controls: a hand that does not withdraw keeps
+    its turn on its fingers, so its bight is never passed through it."""
+    st = steps or BOW_STEPS
+    left, right = START["left"], START["right"]
+    down = {"pitch_rad": WITHDRAW_PITCH_RAD}
+    out_l = left.moved(dz=BOW_WITHDRAW_RISE_M, **down) if withdraw[0] else left
+    out_r = right.moved(dz=BOW_WITHDRAW_RISE_M, **down) if withdraw[1] else right
+    apart_l = out_l.moved(dy=BOW_APART_M, dz=-BOW_APART_DROP_M)
+    apart_r = out_r.moved(dy=-BOW_APART_M, dz=-BOW_APART_DROP_M)
     return [
-        Segment("action1", left, right, OPEN_M, HOOK_M, 8, "cross"),
-        Segment("action1", left, right, OPEN_M, HOOK_M, 4, "cross_settle"),
-    ]
-
-
-def left_grab_segments(lying: np.ndarray, right: HandPose) -> list[Segment]:
-    """Action 1, second half: the left gripper comes from behind along its approach axis until the
-    lying rope is between its pads, then closes on it."""
-    a = approach_vector(GRAB_PITCH_RAD)
-    at = HandPose(tuple(float(v) for v in lying - a * 0.004), GRAB_PITCH_RAD)  # type: ignore[arg-type]
-    back = at.moved(*(-a * APPROACH_BACK_M))
-    return [
-        Segment("action1", back, right, OPEN_M, HOOK_M, 6, "left_behind"),
-        Segment("action1", at, right, OPEN_M, HOOK_M, 4, "left_in"),
-        Segment("action1", at, right, CLOSED_M, HOOK_M, 3, "left_close"),
-    ]
-
-
-def shed_segment(left: HandPose, right: HandPose, other_side: bool = False) -> Segment:
-    """Action 2, first half: the left hand tips its fingers down and draws back and outward, so its
-    turn slides off the fingertips over the rope it holds (the rope is pulled through the turn).
-
-    ``other_side`` is the negative control: the hand pushes forward and up instead, so the turn
-    stays at the finger base and the held rope passes the loop on its other side."""
-    x, y, z = left.pos
-    if other_side:
-        return Segment(
-            "action2",
-            HandPose((x + 0.06, y + 0.04, z + 0.06), math.radians(60.0)),
-            right,
-            CLOSED_M,
-            HOOK_M,
-            8,
-            "left_shed_other_side",
-        )
-    return Segment(
-        "action2",
-        HandPose((x - 0.10, y + 0.08, z - 0.06), SHED_PITCH_RAD),
-        right,
-        CLOSED_M,
-        HOOK_M,
-        8,
-        "left_shed",
-    )
-
-
-def right_reach_segments(left: HandPose, hanging: np.ndarray) -> list[Segment]:
-    """Action 2, second half (start): the right gripper opens and goes behind the hanging rope,
-    fingertip toward it; the creep toward it is closed-loop (proximity) in the expert."""
-    a = approach_vector(START_PITCH_RAD)
-    behind = HandPose(tuple(float(v) for v in hanging - a * (TIP_FROM_TCP_M + 0.03)), START_PITCH_RAD)  # type: ignore[arg-type]
-    return [Segment("action2", left, behind, CLOSED_M, OPEN_M, 6, "right_behind")]
-
-
-def pull_apart_segments(left: HandPose, right: HandPose) -> list[Segment]:
-    """Action 3: the left lets go, both hands draw apart and up, fastening the knot."""
-    lx, ly, lz = left.pos
-    apart_l = HandPose((0.40, 0.30, 0.95), math.radians(-30.0))
-    apart_r = HandPose((0.45, -0.30, 0.97), START_PITCH_RAD)
-    return [
-        Segment("action3", left, right, RELEASE_M, CLOSED_M, 2, "left_release"),
-        Segment("action3", apart_l, apart_r, RELEASE_M, CLOSED_M, 8, "apart"),
-        Segment("action3", apart_l, apart_r, RELEASE_M, CLOSED_M, 3, "apart_hold"),
+        Segment("initial", left, right, HOOK_M, HOOK_M, st.initial_hold, "hold"),
+        Segment("action1", left, right, CLOSED_M, HOOK_M, st.left_close, "left_close"),
+        Segment("action1", left, right, CLOSED_M, HOOK_M, st.left_hold, "left_hold"),
+        Segment("action2", left, right, CLOSED_M, CLOSED_M, st.right_close, "right_close"),
+        Segment("action2", left, right, CLOSED_M, CLOSED_M, st.right_hold, "right_hold"),
+        Segment("action3", out_l, out_r, CLOSED_M, CLOSED_M, st.withdraw, "withdraw"),
+        Segment("action3", apart_l, apart_r, CLOSED_M, CLOSED_M, st.apart, "apart"),
+        Segment("action3", apart_l, apart_r, CLOSED_M, CLOSED_M, st.final_hold, "hold"),
     ]

@@ -9,8 +9,12 @@ tightens a real bow); it is read again. Never from the script's progress or the 
   (the judge's release and tug test a knot, they may not tie one), and the tugged rope's knot
   determinant is 3 (Alexander polynomial t^2 - t + 1),
   under every closure of its open ends and with the tips cut off (``topology.robust_knot``);
-- bowknot success: after the tug the rope is a slip knot (the whole rope unknotted, the piece from
-  an end to a loop's apex knotted) with two loops standing clear of the knot core.
+- bowknot success: a bow is a slip knot slipped from both ends: the whole rope unknotted, while
+  cut inside one bight the piece from the first end is knotted and cut inside the other the piece
+  from the last end is (two bights, each pulled through the other's turn: the Ian knot's bow), each
+  bight at least ``bight_min_m`` of rope; so as the hands still hold it (the judge may not make
+  one), and after the tug of the two bights apart, under every closure of the open ends. A slipped
+  overhand (one bight) is a slip knot, not a bow, also when its standing part runs round the box.
 """
 
 from __future__ import annotations
@@ -26,11 +30,11 @@ from knotlab.messages import Result, TrialSpec
 from knotlab.topology import (
     CLOSURES,
     KnotReport,
-    SlipReport,
+    SlippedEnds,
     TopologyError,
     analyse,
     robust_knot,
-    slip_knot_test,
+    slipped_ends,
 )
 
 from .rope import Rope, tug
@@ -47,8 +51,15 @@ class JudgeSettings:
     tug_duration_s: float = 0.6
     tug_hold_s: float = 0.6
     bow_tug_force_n: float = 3.0  # a bow's loops are pulled gently, as one dresses a shoelace bow
-    loop_clear_m: float = 0.03  # a loop stands clear when its apex is this far outside the core
-    core_contact_m: float = 0.0125  # rope points closer than this (not neighbours) form the knot core
+    # a bight is at least this much rope slipped from its end. Not every run of slipped cuts is a
+    # bight: the rope of a turn that another end's bight passes through reads slipped from the far
+    # end when cut inside it (16 cm of it, measured: a slipped overhand held with the other hand's
+    # turn still on its fingers), while the bows' bights hold 56-76 cm (docs/judge.md, "Bows").
+    # Sessions 1-10 asked a loop's apex to stand 3 cm outside the knot core, the points touching a
+    # non-neighbouring stretch; that core swallowed the bights of bows lying on the table
+    bight_min_m: float = 0.20
+    bight_stride: int = 2  # cut points scanned for slips (every second point: 4 cm of rope)
+    bight_projections: int = 5
     projections: int = 9
     # A knot must read the same under all three closures of the open ends, whole and with this many
     # points cut off each end (3 points = 4.5 cm of the default rope): a reading that rests on where
@@ -67,77 +78,41 @@ class JudgedWorld(Protocol):
     def hold_step(self) -> None: ...
 
 
-@dataclass(frozen=True)
-class Loop:
-    """A stretch of rope that leaves the knot core and comes back to it."""
-
-    start: int
-    end: int
-    apex: int
-    clearance_m: float  # apex distance outside the core radius
+def _ends(line: np.ndarray, settings: JudgeSettings, seed: int, closure: str = "sphere") -> SlippedEnds:
+    return slipped_ends(line, settings.bight_stride, settings.bight_projections, seed, closure)
 
 
-def knot_core(points: np.ndarray, contact_m: float, min_gap: int = 4) -> tuple[np.ndarray, float] | None:
-    """Centre and radius of the knot core (points touching a non-neighbouring stretch), or None."""
-    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
-    idx = np.arange(len(points))
-    far_apart = np.abs(idx[:, None] - idx[None, :]) > min_gap
-    touching = np.any((d < contact_m) & far_apart, axis=1)
-    if not touching.any():
-        return None
-    core = points[touching]
-    centre = core.mean(axis=0)
-    radius = max(float(np.max(np.linalg.norm(core - centre, axis=1))), 0.01)
-    return centre, radius
+def _bights(ends: SlippedEnds, spacing_m: float, settings: JudgeSettings) -> list[tuple[int, int]]:
+    """The bights standing clear: a run of slipped cut points per end at least ``bight_min_m`` long."""
+    runs = [ends.bight("first"), ends.bight("last")]
+    return [
+        r
+        for r in runs
+        if r is not None and (r[1] - r[0] + settings.bight_stride) * spacing_m >= settings.bight_min_m
+    ]
 
 
-def find_loops(points: np.ndarray, contact_m: float) -> list[Loop]:
-    """Loops of the rope: stretches between two core visits that are not the rope's ends."""
-    core = knot_core(points, contact_m)
-    if core is None:
-        return []
-    centre, radius = core
-    dist = np.linalg.norm(points - centre, axis=1)
-    inside = dist <= radius
-    loops = []
-    i, n = 0, len(points)
-    while i < n:
-        if inside[i]:
-            i += 1
-            continue
-        j = i
-        while j < n and not inside[j]:
-            j += 1
-        if i > 0 and j < n:  # both ends of this stretch touch the core: a loop, not a tail
-            apex = i + int(np.argmax(dist[i:j]))
-            loops.append(Loop(i, j - 1, apex, float(dist[apex] - radius)))
-        i = j
-    return loops
+def _apex(run: tuple[int, int]) -> int:
+    return (run[0] + run[1]) // 2
 
 
-def _slip(
-    line: np.ndarray, loops: list[Loop], settings: JudgeSettings, seed: int, closure: str = "sphere"
-) -> SlipReport:
-    """The slip-knot test cut at each loop's apex (the rope's middle runs under the box, so the point
-    farthest from the line between the ends is no bight); the first apex that shows a slip wins."""
-    reports = []
-    for lp in sorted(loops, key=lambda lp: -lp.clearance_m):
-        if 0 < lp.apex < len(line) - 1:
-            reports.append(
-                slip_knot_test(
-                    line, apex_index=lp.apex, projections=settings.projections, seed=seed, closure=closure
-                )
-            )
-            if reports[-1].is_slip:
-                return reports[-1]
-    if reports:
-        return reports[0]
-    return slip_knot_test(line, projections=settings.projections, seed=seed, closure=closure)
+def _bow_everywhere(line: np.ndarray, apexes: tuple[int, int], settings: JudgeSettings, seed: int) -> bool:
+    """The bow read under every closure: the whole unknotted, the piece from the first end to the
+    first bight's apex and the piece from the second's apex to the last end knotted."""
+    first, last = apexes
+    for closure in CLOSURES:
+        kw = {"projections": settings.projections, "seed": seed, "closure": closure}
+        if analyse(line, **kw).knot != "unknot":
+            return False
+        pieces = (line[: first + 1], line[last:][::-1])
+        if any(len(piece) < 4 or analyse(piece, **kw).knot == "unknot" for piece in pieces):
+            return False
+    return True
 
 
-def _knot_name(report: KnotReport, slip: bool, loops_clear: int) -> str:
-    if slip:
-        return "bow" if loops_clear >= 2 else "slip"
+def _knot_name(report: KnotReport, bights: int) -> str:
+    if report.knot == "unknot" and bights:
+        return "bow" if bights >= 2 else "slip"
     return {"unknot": "none", "trefoil": "overhand"}.get(report.knot, report.knot)
 
 
@@ -168,13 +143,14 @@ def judge_rope(
 def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str], None]) -> Result:
     assert world.spec is not None and world.rope is not None
     spec, rope = world.spec, world.rope
-    # the rope as the robot hands it over, still held: an overhand must already read trefoil here,
-    # so that no knot made by the judge's own release or tug counts (docs/judge.md, "Made by the judge")
-    held = (
-        analyse(rope.centreline(), projections=settings.projections, seed=spec.seed)
-        if spec.knot == "overhand"
-        else None
-    )
+    spacing = rope.params.spacing_m
+    bowknot = spec.knot == "bowknot"
+    # the rope as the robot hands it over, still held: an overhand must already read trefoil here and
+    # a bow must already be slipped from both ends, so that no knot made by the judge's own release
+    # or tug counts (docs/judge.md, "Made by the judge")
+    held_line = rope.centreline()
+    held = analyse(held_line, projections=settings.projections, seed=spec.seed)
+    held_bights = _bights(_ends(held_line, settings, spec.seed), spacing, settings) if bowknot else []
     world.release_all()
     if hasattr(world, "_servo"):
         servo = world._servo  # type: ignore[attr-defined]
@@ -188,12 +164,14 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
     observer("before_tug")
     before_line = rope.centreline()
     before = analyse(before_line, projections=settings.projections, seed=spec.seed)
-    loops_before = find_loops(before_line, settings.core_contact_m)
-    before_slip = _slip(before_line, loops_before, settings, spec.seed)
+    before_bights = _bights(_ends(before_line, settings, spec.seed), spacing, settings)
 
-    if spec.knot == "bowknot" and len(loops_before) >= 2:
-        a, b = sorted(loops_before, key=lambda lp: -lp.clearance_m)[:2]
-        links = (min(a.apex, rope.params.links - 1), min(b.apex, rope.params.links - 1))
+    if bowknot and len(before_bights) == 2:
+        # a bow's two bights pulled apart tighten it (its tails pulled would untie it)
+        links = (
+            min(_apex(before_bights[0]), rope.params.links - 1),
+            min(_apex(before_bights[1]), rope.params.links - 1),
+        )
         force = settings.bow_tug_force_n
     else:
         links, force = (0, -1), settings.tug_force_n
@@ -211,19 +189,17 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
     observer("after_tug")
     line = rope.centreline()
     after = analyse(line, projections=settings.projections, seed=spec.seed)
-    loops = find_loops(line, settings.core_contact_m)
-    after_slip = _slip(line, loops, settings, spec.seed)
-    loops_clear = sum(1 for lp in loops if lp.clearance_m >= settings.loop_clear_m)
+    after_ends = _ends(line, settings, spec.seed)
+    after_bights = _bights(after_ends, spacing, settings)
     # a reading must not rest on where an open end lies: checked only for a knot that would count
     robust = (
         robust_knot(line, trim=settings.end_trim_points, projections=settings.projections, seed=spec.seed)
         if spec.knot == "overhand" and after.knot == "trefoil"
         else None
     )
-    slip_everywhere = (
-        spec.knot == "bowknot"
-        and after_slip.is_slip
-        and all(_slip(line, loops, settings, spec.seed, c).is_slip for c in CLOSURES if c != "sphere")
+    bow_read = bowknot and len(after_bights) == 2
+    bow_everywhere = bow_read and _bow_everywhere(
+        line, (_apex(after_bights[0]), _apex(after_bights[1])), settings, spec.seed
     )
     end_artifact = made_by_judge = False
     if spec.knot == "overhand":
@@ -235,7 +211,6 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
         # still for 10 s read unknot while held, trefoil freed and after the tug), so the rope must
         # read trefoil as the hands held it; and freed, before the tug (a precaution: the tug is to
         # tighten a knot, not to draw an end through a loop)
-        assert held is not None
         made_by_judge = after.knot == "trefoil" and (held.knot != "trefoil" or before.knot != "trefoil")
         success = after.knot == "trefoil" and not end_artifact and not made_by_judge
         if made_by_judge:
@@ -253,18 +228,26 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
         else:
             reason = f"no overhand knot (determinant {after.determinant})"
     else:
-        end_artifact = bool(after_slip.is_slip) and not slip_everywhere
-        success = bool(after_slip.is_slip) and slip_everywhere and loops_clear >= 2
-        if end_artifact:
-            reason = "the slip-knot reading rests on one closure of the open ends"
+        end_artifact = bow_read and not bow_everywhere
+        # freeing a turn from the fingers round a bight laid in their gap could make a slip knot
+        made_by_judge = bow_everywhere and len(held_bights) < 2
+        success = bow_everywhere and not made_by_judge
+        if made_by_judge:
+            reason = f"the judge made the bow (the held rope slipped from {len(held_bights)} end(s)): no bow was tied"
+        elif end_artifact:
+            reason = "the bow's reading rests on one closure of the open ends"
         elif success:
-            reason = "bow held the tug (slip knot with two clear loops)"
-        elif before_slip.is_slip and not after_slip.is_slip:
-            reason = "bow lost in the tug"
-        elif after_slip.is_slip:
-            reason = f"slip knot with {loops_clear} clear loop(s), a bow needs 2"
+            reason = "bow held the tug (both ends slipped: two bights)"
+        elif len(before_bights) == 2:
+            reason = f"bow lost in the tug ({len(after_bights)} bight(s) left, whole rope {after.knot})"
+        elif after_bights:
+            reason = "slip knot with one bight (slipped from one end), a bow needs two"
         else:
             reason = f"no slip knot (whole rope determinant {after.determinant})"
+
+    def reading(report: KnotReport, bights: list[tuple[int, int]]) -> dict:
+        return {**report.to_dict(), "slip": bool(bights) and report.knot == "unknot", "bights": bights}
+
     return Result(
         trial_id=spec.trial_id,
         success=bool(success),
@@ -272,20 +255,17 @@ def _judge(world: JudgedWorld, settings: JudgeSettings, observer: Callable[[str]
         if made_by_judge
         else "end-artifact"
         if end_artifact
-        else _knot_name(after, bool(after_slip.is_slip), loops_clear),
+        else _knot_name(after, len(after_bights)),
         reason=reason,
         sim_time_s=world.sim_time_s,
         invariants={
-            "held": held.to_dict() if held is not None else None,
-            "before_tug": {**before.to_dict(), "slip": bool(before_slip.is_slip), "loops": len(loops_before)},
+            "held": reading(held, held_bights) if bowknot else held.to_dict(),
+            "before_tug": reading(before, before_bights),
             "after_tug": {
-                **after.to_dict(),
-                "slip": bool(after_slip.is_slip),
-                "loops": len(loops),
-                "loops_clear": loops_clear,
-                "cut": after_slip.cut.to_dict(),
+                **reading(after, after_bights),
+                "slipped_ends": after_ends.to_dict(),
                 "robust": robust.to_dict() if robust is not None else None,
-                "slip_under_every_closure": slip_everywhere,
+                "bow_under_every_closure": bow_everywhere,
             },
         },
         tug={

@@ -12,8 +12,9 @@ fingers' gap, its end short of the left turn, as a person hands the robot the ro
 hangs from the left turn. The left turn is
 wound so that the move of the motions (the turn slid off the fingertips over that end) ties an
 overhand knot: wound the other way the same move leaves the rope unknotted (measured on the laid
-geometry, docs/motions.md). A bowknot has one initial state, both tails hanging and the opposite
-twist, so that the camera tells the two knots apart (paper, experiment 1).
+geometry, docs/motions.md). The bowknot has one initial state, the crossed bights (session 11):
+both hands wound, each tail laid over to the other hand as a bight along its finger gap, the two
+arches crossing; the camera tells it from the overhand's (paper, experiment 1).
 
 The ranges of :class:`Randomisation` are fixed here, before any policy is tuned, and written in
 docs/world.md; they are never narrowed to make a number.
@@ -94,6 +95,21 @@ class SceneGeometry:
     # the left turn of the overhand wound the other way round the fingers (mirrored in the gripper's
     # up axis): with it the turn slid over the handed-over end is a trefoil, without it an unknot
     overhand_left_turn_mirrored: bool = True
+    # the bowknot's crossed bights (session 11; docs/motions.md, "The bowknot"): each hand has a
+    # turn at its finger base (the left's wound as the overhand's, the right's the other way), and
+    # each tail is laid over to the other hand as a bight along its finger gap, the apex this far
+    # from the palm face (short of the turn: the withdrawal slides the turn over the bight), the legs
+    # this far apart along the gripper's up axis; the left tail's arch runs below the right's (the
+    # paper's "crossing the left and right ropes"): the other way round, sliding both turns over the
+    # bights leaves an unknotted piece at the left bight's apex (geometry, docs/motions.md); each tail
+    # hangs this long below the other hand's fingertips. False: the sessions 1-10 bow start, both
+    # tails hanging from their own turns.
+    bow_crossed_bights: bool = True
+    bow_bight_depth_m: float = 0.022
+    bow_bight_legs_m: float = 0.008
+    bow_arch_low_m: float = 0.05
+    bow_arch_high_m: float = 0.10
+    bow_tail_m: float = 0.60
     # the twist: the hanging ends swing forward by this angle from vertical (rad)
     twist_rad: float = math.radians(25.0)
     bow_twist_rad: float = math.radians(-25.0)
@@ -277,6 +293,16 @@ def _wrap(
     )
 
 
+def _under_the_box(variation: Variation, g: SceneGeometry, r: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Where the rope's middle enters and leaves the tunnel under the box (left side, right side),
+    lying on the table, and the height of a rope lying on the table."""
+    bx = g.box_centre_xy_m[0] + variation.box_offset_xy_m[0]
+    by = g.box_centre_xy_m[1] + variation.box_offset_xy_m[1]
+    hy = g.box_half_extents_m[1]
+    floor_z = g.table_top_z_m + r + 0.0005
+    return np.array([bx, by + hy + 2 * r, floor_z]), np.array([bx, by - hy - 2 * r, floor_z]), floor_z
+
+
 def initial_rope_polyline(
     spec: TrialSpec, variation: Variation, geometry: SceneGeometry, params: RopeParams, q: np.ndarray
 ) -> np.ndarray:
@@ -304,12 +330,7 @@ def initial_rope_polyline(
     mirrored = not bow and g.overhand_left_turn_mirrored
     left_wrap = _wrap("left", q, left_along, left_advance, g.wrap_turns, g.initial_opening_m, r, mirrored)
     right_wrap = _wrap("right", q, g.hook_mid_m, g.wrap_advance_m, g.wrap_turns, g.initial_opening_m, r)
-    bx = g.box_centre_xy_m[0] + variation.box_offset_xy_m[0]
-    by = g.box_centre_xy_m[1] + variation.box_offset_xy_m[1]
-    hy = g.box_half_extents_m[1]
-    floor_z = g.table_top_z_m + r + 0.0005
-    box_left = np.array([bx, by + hy + 2 * r, floor_z])
-    box_right = np.array([bx, by - hy - 2 * r, floor_z])
+    box_left, box_right, floor_z = _under_the_box(variation, g, r)
 
     def tail(start: np.ndarray, twist_rad: float, length_m: float, outward_y: float) -> list[np.ndarray]:
         # the end hangs from the wrap, swung forward (+x) by the twist; a tail longer than the
@@ -380,6 +401,8 @@ def initial_rope(
     ``length_m`` or ``links`` in the spec's rope_params keeps the handed-over end where it is and
     shortens or lengthens the left tail instead.
     """
+    if spec.knot == "bowknot" and geometry.bow_crossed_bights:
+        return _bow_crossed_bights(variation, geometry, params, q)
     if spec.knot != "overhand":
         return params, initial_rope_polyline(spec, variation, geometry, params, q)
     g = geometry
@@ -433,6 +456,74 @@ def initial_rope(
             f"rope_params: {links * spacing:.3f} m of rope is longer than the crossed start's path allows"
         )
     return replace(params, length_m=links * spacing, links=links), np.ascontiguousarray(joints)
+
+
+def _bight_along_gap(
+    side: rb.Side, q: np.ndarray, g: SceneGeometry, tail_m: float, floor_z: float
+) -> list[np.ndarray]:
+    """A bight laid along ``side``'s finger gap, as the rope comes to it over an arch: in over the
+    fingertips (upper leg) to ``bow_bight_depth_m`` from the palm face, back out (lower leg) past the
+    tips, then ``tail_m`` more to the end: hanging straight down, and what reaches the table lies on
+    it, running forward and outward."""
+    _, approach, _, up = _finger_frame(side, q)
+    if up[2] < 0:
+        up = -up
+    grip = rb.GRIPPER
+    tcp = _finger_frame(side, q)[0]
+    palm_face = tcp - approach * (grip.finger_length_m - 0.5 * grip.pad_length_m)
+    half = 0.5 * g.bow_bight_legs_m
+    tips = palm_face + approach * (grip.finger_length_m + 0.005)
+    beyond = palm_face + approach * (grip.finger_length_m + 0.03)
+    apex = palm_face + approach * g.bow_bight_depth_m
+    out = beyond - up * 0.01
+    drop = min(tail_m, float(out[2] - floor_z))
+    touch = out - np.array([0.0, 0.0, drop])
+    outward = 1.0 if side == "left" else -1.0
+    along_table = np.array([1.0, outward, 0.0]) / math.sqrt(2.0)
+    return [
+        beyond + up * 0.01,
+        tips + up * half,
+        apex + up * half,
+        apex - up * half,
+        tips - up * half,
+        out,
+        touch,
+        touch + along_table * (tail_m - drop),
+    ]
+
+
+def _bow_crossed_bights(
+    variation: Variation, g: SceneGeometry, params: RopeParams, q: np.ndarray
+) -> tuple[RopeParams, np.ndarray]:
+    """The bowknot's start (``SceneGeometry.bow_crossed_bights``): from the left end, its bight
+    along the right finger gap, the low arch over to the left hand, the left turn, down and under
+    the box, up to the right turn, the high arch over to the left hand, the right tail's bight along
+    the left finger gap, hanging to the right end. The seed's hang shift lengthens one hanging tail
+    and shortens the other; the rope is as long as that path (its links follow)."""
+    r = params.radius_m
+    left_turn = _wrap("left", q, g.hook_base_m, g.hook_advance_m, g.wrap_turns, g.initial_opening_m, r, True)
+    right_turn = _wrap(
+        "right", q, g.hook_base_m, g.hook_advance_m, g.wrap_turns, g.initial_opening_m, r, False
+    )
+    box_left, box_right, floor_z = _under_the_box(variation, g, r)
+    shift = float(np.clip(variation.hang_shift_m, -0.5 * g.bow_tail_m, 0.5 * g.bow_tail_m))
+    left_bight = _bight_along_gap("right", q, g, g.bow_tail_m + shift, floor_z)  # the left end's
+    right_bight = _bight_along_gap("left", q, g, g.bow_tail_m - shift, floor_z)
+    mid = 0.5 * (_finger_frame("left", q)[0] + _finger_frame("right", q)[0])
+    low, high = mid + np.array([0.0, 0.0, g.bow_arch_low_m]), mid + np.array([0.0, 0.0, g.bow_arch_high_m])
+    path = [*left_bight[::-1], low, *left_turn[::-1], box_left, box_right, *right_turn, high, *right_bight]
+    dense = _dense(path, step_m=0.004)
+    # 20 mm chords cut the bights' hairpins and the turns' corners: take the most links that fit
+    links = int(polyline_length_m(dense) / params.spacing_m)
+    for n in range(links, links - 12, -1):
+        try:
+            joints = resample_chain(dense, n, params.spacing_m)
+        except ValueError:
+            continue
+        return replace(params, length_m=n * params.spacing_m, links=n), np.ascontiguousarray(joints)
+    raise ValueError(
+        "the bowknot's crossed-bights path is shorter than its rope; the scene geometry is inconsistent"
+    )
 
 
 def path_index(points: np.ndarray, target: np.ndarray) -> int:
