@@ -1,8 +1,8 @@
 """A knot trial's time on one core: the world's reset (build and settle), the control steps, the judge.
 
-    .venv/bin/python bench/trial.py [--policy expert handcrafted] [--seeds 20040 20041] [--pattern 1]
+    .venv/bin/python bench/trial.py [--knot overhand bowknot] [--policy expert handcrafted] [--seeds 20040 20041] [--pattern 1]
 
-Runs whole overhand trials (`knotlab.inproc.run_trial`, the shipped procedure, the world's judge)
+Runs whole trials of each knot (`knotlab.inproc.run_trial`, the shipped procedure, the world's judge)
 one after another in this one process, and times the world's three parts around them: `reset`
 (the scene built and its 1.5 s of settling), every `step` (one 0.2 s control period: 48 physics
 steps of the rope), and `judge` (the hands open, the rope settles, is read, tugged and read
@@ -53,17 +53,24 @@ class _TimedWorld:
         return timed
 
 
-def one_trial(world: World, policy_name: str, seed: int, pattern: int) -> dict:
+def one_trial(world: World, knot: str, policy_name: str, seed: int, pattern: int) -> dict:
     policy = ExpertPolicy() if policy_name == "expert" else HandcraftedPolicy()
     timed = _TimedWorld(world)
-    spec = TrialSpec(f"bench-{policy_name}-{seed}", knot="overhand", pattern=pattern, seed=seed)
+    spec = TrialSpec(
+        f"bench-{policy_name}-{knot}-{seed}",
+        knot=knot,
+        pattern=pattern if knot == "overhand" else None,
+        seed=seed,
+    )
     wall0, cpu0 = time.perf_counter(), time.process_time()
     result = run_trial(timed, policy, spec)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     row = {
         "policy": policy_name,
+        "knot": knot,
         "seed": seed,
-        "pattern": pattern,
+        "pattern": spec.pattern,
+        "rope_links": world.rope.params.links if world.rope is not None else None,
         "knot_found": result.knot_found,
         "control_steps": result.steps,
         "wall_s": round(wall, 2),
@@ -78,13 +85,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    parser.add_argument("--knot", nargs="+", default=["overhand", "bowknot"], choices=["overhand", "bowknot"])
     parser.add_argument(
         "--policy", nargs="+", default=["expert", "handcrafted"], choices=["expert", "handcrafted"]
     )
     parser.add_argument(
         "--seeds", nargs="+", type=int, default=[20040, 20041], help="development seeds (>= 20000)"
     )
-    parser.add_argument("--pattern", type=int, default=1, choices=[1, 2, 3])
+    parser.add_argument("--pattern", type=int, default=1, choices=[1, 2, 3], help="the overhand's")
     parser.add_argument("--out", type=Path, default=HERE / "results" / "trial.json")
     args = parser.parse_args()
     if any(s < 20000 for s in args.seeds):
@@ -92,23 +100,27 @@ def main() -> None:
     world = World()
     rows = []
     try:
-        for name in args.policy:
-            for seed in args.seeds:
-                rows.append(one_trial(world, name, seed, args.pattern))
-                r = rows[-1]
-                print(
-                    f"{name} seed {seed}: {r['wall_s']:.1f} s wall ({r['cpu_s']:.1f} s CPU), "
-                    f"{r['control_steps']} control steps ({r['per_step_s']:.2f} s each), reset "
-                    f"{r['reset_s']:.1f} s, judge {r['judge_s']:.1f} s, found {r['knot_found']}",
-                    flush=True,
-                )
+        for knot in args.knot:
+            for name in args.policy:
+                for seed in args.seeds:
+                    rows.append(one_trial(world, knot, name, seed, args.pattern))
+                    r = rows[-1]
+                    print(
+                        f"{name} {knot} seed {seed}: {r['wall_s']:.1f} s wall ({r['cpu_s']:.1f} s CPU), "
+                        f"{r['control_steps']} control steps ({r['per_step_s']:.2f} s each), reset "
+                        f"{r['reset_s']:.1f} s, judge {r['judge_s']:.1f} s, found {r['knot_found']}",
+                        flush=True,
+                    )
     finally:
         world.close()
     summary = {
-        name: {
-            "median_wall_s": statistics.median(r["wall_s"] for r in rows if r["policy"] == name),
-            "max_wall_s": max(r["wall_s"] for r in rows if r["policy"] == name),
+        f"{name} {knot}": {
+            "median_wall_s": statistics.median(
+                r["wall_s"] for r in rows if r["policy"] == name and r["knot"] == knot
+            ),
+            "max_wall_s": max(r["wall_s"] for r in rows if r["policy"] == name and r["knot"] == knot),
         }
+        for knot in args.knot
         for name in args.policy
     }
     out = {"machine": describe_machine(), "limit_s": LIMIT_S, "trials": rows, "summary": summary}

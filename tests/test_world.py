@@ -275,16 +275,16 @@ def test_any_colour_and_physical_parameters_can_be_given(world: World) -> None:
 
 
 def test_a_long_rope_starts_with_its_tails_on_the_table_not_inside_it(world: World) -> None:
-    # a tail longer than the drop from the hand lies on the table top, running outward (the
-    # bowknot's start: both tails hang; the overhand's right tail is laid over to the left hand)
-    # (2 m: the hands start 0.32 m above the table, so a 1.6 m rope's tails just reach it)
-    spec = TrialSpec("long", knot="bowknot", rope_params={"length_m": 2.0}, randomise=False)
-    world.reset(spec, settle=False)
-    # the same cord, longer: the link length stays and the rope gets the links it needs
-    assert world.rope.params.links == 100
-    assert world.rope.spacing_m == pytest.approx(0.02)
-    pts = world.rope.link_positions()
-    top = world.config.scene.table_top_z_m
-    assert pts[:, 2].min() > top, "a rope link was laid inside the table"
-    on_table = pts[:, 2] < top + 0.01
-    assert on_table[:5].all() and on_table[-5:].all()  # both ends lie on the table
+    # a tail longer than the drop from the hand lies on the table top (the bowknot's start since
+    # session 11: each tail 0.6 m from the other hand's fingers, the hands 0.32 m above the table);
+    # a longer rope given in the spec lengthens both tails, and the cord's link length stays
+    for rope_params, links in (({}, None), ({"length_m": 3.4}, 170)):
+        world.reset(TrialSpec("long", knot="bowknot", rope_params=rope_params, randomise=False), settle=False)
+        if links is not None:
+            assert world.rope.params.links == links
+        assert world.rope.spacing_m == pytest.approx(0.02)
+        pts = world.rope.link_positions()
+        top = world.config.scene.table_top_z_m
+        assert pts[:, 2].min() > top, "a rope link was laid inside the table"
+        on_table = pts[:, 2] < top + 0.01
+        assert on_table[:5].all() and on_table[-5:].all()  # both ends lie on the table

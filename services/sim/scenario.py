@@ -402,7 +402,8 @@ def initial_rope(
     shortens or lengthens the left tail instead.
     """
     if spec.knot == "bowknot" and geometry.bow_crossed_bights:
-        return _bow_crossed_bights(variation, geometry, params, q)
+        fixed = "length_m" in spec.rope_params or "links" in spec.rope_params
+        return _bow_crossed_bights(variation, geometry, params, q, int(params.links) if fixed else None)
     if spec.knot != "overhand":
         return params, initial_rope_polyline(spec, variation, geometry, params, q)
     g = geometry
@@ -493,13 +494,14 @@ def _bight_along_gap(
 
 
 def _bow_crossed_bights(
-    variation: Variation, g: SceneGeometry, params: RopeParams, q: np.ndarray
+    variation: Variation, g: SceneGeometry, params: RopeParams, q: np.ndarray, links: int | None = None
 ) -> tuple[RopeParams, np.ndarray]:
     """The bowknot's start (``SceneGeometry.bow_crossed_bights``): from the left end, its bight
     along the right finger gap, the low arch over to the left hand, the left turn, down and under
     the box, up to the right turn, the high arch over to the left hand, the right tail's bight along
-    the left finger gap, hanging to the right end. The seed's hang shift lengthens one hanging tail
-    and shortens the other; the rope is as long as that path (its links follow)."""
+    the left finger gap, hanging to the right end. The seed's hang shift lengthens one tail and
+    shortens the other; the rope is as long as that path (its links follow), or, with ``links``
+    (a ``length_m`` or ``links`` in the spec's rope_params), both tails change to fit that rope."""
     r = params.radius_m
     left_turn = _wrap("left", q, g.hook_base_m, g.hook_advance_m, g.wrap_turns, g.initial_opening_m, r, True)
     right_turn = _wrap(
@@ -507,20 +509,36 @@ def _bow_crossed_bights(
     )
     box_left, box_right, floor_z = _under_the_box(variation, g, r)
     shift = float(np.clip(variation.hang_shift_m, -0.5 * g.bow_tail_m, 0.5 * g.bow_tail_m))
-    left_bight = _bight_along_gap("right", q, g, g.bow_tail_m + shift, floor_z)  # the left end's
-    right_bight = _bight_along_gap("left", q, g, g.bow_tail_m - shift, floor_z)
     mid = 0.5 * (_finger_frame("left", q)[0] + _finger_frame("right", q)[0])
     low, high = mid + np.array([0.0, 0.0, g.bow_arch_low_m]), mid + np.array([0.0, 0.0, g.bow_arch_high_m])
-    path = [*left_bight[::-1], low, *left_turn[::-1], box_left, box_right, *right_turn, high, *right_bight]
-    dense = _dense(path, step_m=0.004)
+
+    def path(tail_m: float) -> np.ndarray:
+        left_bight = _bight_along_gap("right", q, g, max(0.02, tail_m + shift), floor_z)  # the left end's
+        right_bight = _bight_along_gap("left", q, g, max(0.02, tail_m - shift), floor_z)
+        pts = [*left_bight[::-1], low, *left_turn[::-1], box_left, box_right, *right_turn, high, *right_bight]
+        return _dense(pts, step_m=0.004)
+
+    spacing = params.spacing_m
+    dense = path(g.bow_tail_m)
+    if links is not None:
+        # both tails longer or shorter by half the difference; 20 mm chords cut corners, so a
+        # little more until the chain fits
+        tail = g.bow_tail_m + 0.5 * (links * spacing - polyline_length_m(dense))
+        for extra in np.arange(0.0, 0.5, 0.01):
+            try:
+                joints = resample_chain(path(tail + extra), links, spacing)
+            except ValueError:
+                continue
+            return replace(params, length_m=links * spacing, links=links), np.ascontiguousarray(joints)
+        raise ValueError(f"rope_params: {links} links do not fit the bowknot's start")
     # 20 mm chords cut the bights' hairpins and the turns' corners: take the most links that fit
-    links = int(polyline_length_m(dense) / params.spacing_m)
-    for n in range(links, links - 12, -1):
+    most = int(polyline_length_m(dense) / spacing)
+    for n in range(most, most - 12, -1):
         try:
-            joints = resample_chain(dense, n, params.spacing_m)
+            joints = resample_chain(dense, n, spacing)
         except ValueError:
             continue
-        return replace(params, length_m=n * params.spacing_m, links=n), np.ascontiguousarray(joints)
+        return replace(params, length_m=n * spacing, links=n), np.ascontiguousarray(joints)
     raise ValueError(
         "the bowknot's crossed-bights path is shorter than its rope; the scene geometry is inconsistent"
     )
