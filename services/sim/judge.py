@@ -54,7 +54,7 @@ class JudgeSettings:
     # a bight is at least this much rope slipped from its end. Not every run of slipped cuts is a
     # bight: the rope of a turn that another end's bight passes through reads slipped from the far
     # end when cut inside it (16 cm of it, measured: a slipped overhand held with the other hand's
-    # turn still on its fingers), while the bows' bights hold 56-76 cm (docs/judge.md, "Bows").
+    # turn still on its fingers), while the bows' bights hold 32-100 cm (docs/judge.md, "Bows").
     # Sessions 1-10 asked a loop's apex to stand 3 cm outside the knot core, the points touching a
     # non-neighbouring stretch; that core swallowed the bights of bows lying on the table
     bight_min_m: float = 0.20
