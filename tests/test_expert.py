@@ -362,10 +362,21 @@ def test_the_bowknot_with_one_bight_not_passed_is_no_bow(world, bow_runs):
 def test_bow_step_counts_are_checked_and_the_handcrafted_plays_the_experts_moves():
     with pytest.raises(ValueError, match="BowSteps.withdraw"):
         mo.BowSteps(withdraw=0)
-    steps = mo.BowSteps(final_hold=0)
-    assert len(mo.bowknot_segments(steps)) == len(mo.bowknot_segments())
-    n = sum(seg.steps for seg in mo.bowknot_segments())
+
+    def targets(steps: mo.BowSteps) -> int:
+        player = mo.SegmentPlayer(rb.HOME_Q, mo.START["left"], mo.START["right"], (mo.HOOK_M, mo.HOOK_M))
+        n = 0
+        for seg in mo.bowknot_segments(steps):
+            player.start(seg)
+            while player.busy:
+                player.next_q()
+                n += 1
+        return n
+
+    # the programme takes exactly the steps it is given: a 0-step hold adds no joint target
+    n = targets(mo.BOW_STEPS)
     assert n == sum(vars(mo.BOW_STEPS).values())
+    assert n - targets(mo.BowSteps(final_hold=0)) == mo.BOW_STEPS.final_hold
     from knotlab.policy.handcrafted import program
 
     prog = program("bowknot", None)

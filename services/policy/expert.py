@@ -86,7 +86,7 @@ class ExpertPolicy(Policy):
             left, right = segs[-1].left, segs[-1].right
             # after the close and its hold: the grasp check (and retries) before the withdrawal;
             # what follows is built from the state as it is reached
-            self.plan = [*segs[:3], self._check_left_grasp, segs[3]]
+            self.plan = [*segs[:3], self._check_close("left", "action1"), segs[3]]
             if self.action2_grasp:
                 self.plan += [
                     *mo.right_shed_segments(left, right, self.steps),
@@ -99,7 +99,13 @@ class ExpertPolicy(Policy):
             return
         # the bowknot (the crossed-bights start): fixed moves, each close checked from the state
         segs = mo.bowknot_segments(self.bow_steps, self.bow_withdraw)
-        self.plan = [*segs[:3], self._check_left_grasp, *segs[3:5], self._check_bow_right_grasp, *segs[5:]]
+        self.plan = [
+            *segs[:3],
+            self._check_close("left", "action1"),
+            *segs[3:5],
+            self._check_close("right", "action2"),
+            *segs[5:],
+        ]
 
     def observe_state(self, state: State) -> None:
         self.state = state
@@ -109,19 +115,33 @@ class ExpertPolicy(Policy):
         assert self.state is not None, "the expert needs the privileged state"
         return np.asarray(self.state.rope_points_m, dtype=float)
 
-    def _check_left_grasp(self) -> list[mo.Segment]:
-        """The overhand's close made no grasp (the state's grasped link is -1): open, close again."""
-        assert self.state is not None and self.player is not None
-        if self.state.grasped_link[0] >= 0 or self.retries >= GRASP_RETRIES:
-            self.log.append(f"left holds link {self.state.grasped_link[0]} after {self.retries} retries")
-            return []
-        self.retries += 1
-        left, right, right_open = self.player.left, self.player.right, self.player.opening[1]
-        return [
-            mo.Segment("action1", left, right, mo.HOOK_M + 0.003, right_open, 1, "left_reopen"),
-            mo.Segment("action1", left, right, mo.CLOSED_M, right_open, 3, "left_close_again"),
-            self._check_left_grasp,  # type: ignore[list-item]
-        ]
+    def _check_close(self, side: rb.Side, phase: str) -> Callable[[], list[mo.Segment]]:
+        """A plan item after a close of the rope lying in ``side``'s gap (the overhand's left, both
+        of the bowknot's): if the state says it holds nothing, open a little and close again, at
+        most ``GRASP_RETRIES`` times (counted in ``retries`` for the left, ``right_retries`` for the
+        right)."""
+        i = rb.SIDES.index(side)
+        counter = "retries" if side == "left" else "right_retries"
+
+        def check() -> list[mo.Segment]:
+            assert self.state is not None and self.player is not None
+            held, tries = self.state.grasped_link[i], getattr(self, counter)
+            if held >= 0 or tries >= GRASP_RETRIES:
+                self.log.append(f"{side} holds link {held} after {tries} retries")
+                return []
+            setattr(self, counter, tries + 1)
+            left, right = self.player.left, self.player.right
+            openings = list(self.player.opening)
+            openings[i] = mo.HOOK_M + 0.003
+            again = list(self.player.opening)
+            again[i] = mo.CLOSED_M
+            return [
+                mo.Segment(phase, left, right, *openings, 1, f"{side}_reopen"),
+                mo.Segment(phase, left, right, *again, 3, f"{side}_close_again"),
+                check,  # type: ignore[list-item]
+            ]
+
+        return check
 
     def _plan_hanging_approach(self) -> list[mo.Segment]:
         """Action 2: go round behind the strand hanging below the knot (read from the state: of the
@@ -197,22 +217,6 @@ class ExpertPolicy(Policy):
             self._creep(self._hanging_aim, mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M),  # type: ignore[list-item]
             self._plan_hanging_close,  # type: ignore[list-item]
             self._check_right_grasp,  # type: ignore[list-item]
-        ]
-
-    def _check_bow_right_grasp(self) -> list[mo.Segment]:
-        """The bowknot's right close made no grasp: open a little, close again (as the left's)."""
-        assert self.state is not None and self.player is not None
-        if self.state.grasped_link[1] >= 0 or self.right_retries >= GRASP_RETRIES:
-            self.log.append(
-                f"right holds link {self.state.grasped_link[1]} after {self.right_retries} retries"
-            )
-            return []
-        self.right_retries += 1
-        left, right = self.player.left, self.player.right
-        return [
-            mo.Segment("action2", left, right, mo.CLOSED_M, mo.HOOK_M + 0.003, 1, "right_reopen"),
-            mo.Segment("action2", left, right, mo.CLOSED_M, mo.CLOSED_M, 3, "right_close_again"),
-            self._check_bow_right_grasp,  # type: ignore[list-item]
         ]
 
     # ------------------------------------------------------------------ stepping

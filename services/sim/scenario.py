@@ -252,9 +252,17 @@ def initial_posture(geometry: SceneGeometry) -> np.ndarray:
 
 
 def _finger_frame(side: rb.Side, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """TCP position, approach axis, finger axis and the gripper's 'up' (−x) axis in the world."""
+    """TCP position, approach axis, finger axis and the gripper's 'up' axis (its x axis, which is
+    mirrored between the hands, turned to whichever side faces up) in the world."""
     T = rb.fk(side, q[rb.arm_slice(side)], "tcp")
-    return T[:3, 3], T[:3, 2], T[:3, 1], -T[:3, 0]
+    up = -T[:3, 0]
+    return T[:3, 3], T[:3, 2], T[:3, 1], up if up[2] >= 0 else -up
+
+
+def _palm_face(tcp: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """The point of the palm's front face between the fingers, where the fingers' length starts."""
+    grip = rb.GRIPPER
+    return tcp - approach * (grip.finger_length_m - 0.5 * grip.pad_length_m)
 
 
 def _wrap(
@@ -273,10 +281,8 @@ def _wrap(
     ``mirrored``: the same turn reflected in the gripper's up axis (under the fingers first), which
     winds it the other way round (the other chirality of the turn)."""
     tcp, approach, finger_axis, up = _finger_frame(side, q)
-    if up[2] < 0:  # the gripper's x axis is mirrored between the hands: 'top' is whichever side faces up
-        up = -up
     g = rb.GRIPPER
-    palm_face = tcp - approach * (g.finger_length_m - 0.5 * g.pad_length_m)
+    palm_face = _palm_face(tcp, approach)
     # ellipse round the two fingers' rectangle, loose enough not to start inside them
     half_out = (0.5 * opening_m + g.pad_thickness_m + g.finger_thickness_m + radius_m + 0.002) * 1.2
     half_up = (0.5 * g.finger_width_m + radius_m + 0.001) * 1.35
@@ -417,11 +423,9 @@ def initial_rope(
     # gap, along the gripper's up axis) instead of round its fingers: the right holds it
     k = max(1, path_index(poly, right_wrap[0]) - 8)
     r_tcp, _, _, r_up = _finger_frame("right", q)
-    if r_up[2] < 0:
-        r_up = -r_up
     tcp, approach, _, _ = _finger_frame("left", q)
     grip = rb.GRIPPER
-    palm_face = tcp - approach * (grip.finger_length_m - 0.5 * grip.pad_length_m)
+    palm_face = _palm_face(tcp, approach)
     above_tips = palm_face + approach * (grip.finger_length_m + 0.03)
     arc_top = 0.5 * (r_tcp + above_tips) + np.array([0.0, 0.0, g.handover_arc_m])
     laid = _dense(
@@ -466,12 +470,9 @@ def _bight_along_gap(
     fingertips (upper leg) to ``bow_bight_depth_m`` from the palm face, back out (lower leg) past the
     tips, then ``tail_m`` more to the end: hanging straight down, and what reaches the table lies on
     it, running forward and outward."""
-    _, approach, _, up = _finger_frame(side, q)
-    if up[2] < 0:
-        up = -up
+    tcp, approach, _, up = _finger_frame(side, q)
     grip = rb.GRIPPER
-    tcp = _finger_frame(side, q)[0]
-    palm_face = tcp - approach * (grip.finger_length_m - 0.5 * grip.pad_length_m)
+    palm_face = _palm_face(tcp, approach)
     half = 0.5 * g.bow_bight_legs_m
     tips = palm_face + approach * (grip.finger_length_m + 0.005)
     beyond = palm_face + approach * (grip.finger_length_m + 0.03)
