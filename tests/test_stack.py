@@ -60,16 +60,29 @@ def test_up_status_health_and_clean_sigint(tmp_path, procs: Procs) -> None:
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
     try:
-        time.sleep(0.3)
-        tokens = [
-            str(r.ok.key_expr)
-            for r in session.liveliness().get(f"{env['KNOTLAB_NS']}/svc/**", timeout=2)
-            if r.ok
-        ]
+        # a new peer's first query can come back empty while its routes form (seen in CI under load):
+        # ask again until the four tokens answer, as a client of the documented endpoint would
+        tokens: list[str] = []
+
+        def four_tokens() -> bool:
+            tokens[:] = [
+                str(r.ok.key_expr)
+                for r in session.liveliness().get(f"{env['KNOTLAB_NS']}/svc/**", timeout=3)
+                if r.ok
+            ]
+            return len(tokens) >= 4
+
+        assert wait_until(four_tokens, 30, poll_s=0.5), f"liveliness tokens seen: {tokens}"
         assert sorted(t.split("/")[2] for t in tokens) == ["api", "policy", "recorder", "sim"]
         info_key = next(t for t in tokens if t.split("/")[2] == "sim") + "/info"
-        replies = [json.loads(r.ok.payload.to_bytes()) for r in session.get(info_key, timeout=2) if r.ok]
-        assert replies and replies[0]["kind"] == "sim"
+        replies: list[dict] = []
+
+        def sim_info() -> bool:
+            replies[:] = [json.loads(r.ok.payload.to_bytes()) for r in session.get(info_key, timeout=3) if r.ok]
+            return bool(replies)
+
+        assert wait_until(sim_info, 20, poll_s=0.5), f"no answer on {info_key}"
+        assert replies[0]["kind"] == "sim"
     finally:
         session.close()
 
