@@ -202,7 +202,8 @@ def test_overhand_step_counts_are_checked_and_a_zero_hold_is_left_out():
                 n += 1
         targets[hold] = n
     assert targets[3] - targets[0] == 3
-    assert targets[0] == sum(vars(replace(held, set_down_hold=0)).values())
+    # every segment's steps but the tighten, which only the expert plays (it pulls between two grasps)
+    assert targets[0] == sum(vars(replace(held, set_down_hold=0)).values()) - held.tighten
 
 
 def test_the_turn_pushed_up_instead_of_withdrawn_ties_no_knot(world, knotting_seed):
@@ -257,7 +258,7 @@ def _drive_expert(proximity_at_mm: float | None, grasps: bool, steps: int = 200)
     for step in range(steps):
         seg = expert.player.segment if expert.player else None
         label = seg.label if seg else ""
-        right_held = 70 if grasps and label in ("right_close", "hold", "set_down") else -1
+        right_held = 70 if grasps and label in ("right_close", "hold", "set_down", "tighten") else -1
         expert.observe_state(
             State("synthetic", step, 0.2 * step, rope_points_m=rope, grasped_link=[84, right_held])
         )
@@ -282,7 +283,9 @@ def test_action_2_creeps_until_the_proximity_sensor_sees_the_rope():
     assert labels.count("right_creep") == 2, labels
     first_close = labels.index("right_centre")
     assert labels[first_close - 1] == "right_creep"
-    assert "right_back_off" not in labels and labels[-1] == "set_down"
+    # both hands holding, the knot is drawn tight between them last
+    assert "right_back_off" not in labels and labels[-1] == "tighten"
+    assert labels.count("tighten") >= mo.STEPS.tighten and labels.index("tighten") > labels.index("set_down")
     assert any("proximity 0.50 after 12 mm" in line for line in expert.log), expert.log
 
 
@@ -298,7 +301,9 @@ def test_action_2_backs_off_and_tries_again_after_a_missed_grasp():
     expert, labels = _drive_expert(proximity_at_mm=12.0, grasps=False)
     assert labels.count("right_back_off") > 0
     assert expert.right_retries == 2
-    assert labels[-1] == "set_down"
+    # the right holding nothing has nothing to pull against: no tighten after the set-down
+    assert labels[-1] == "set_down" and "tighten" not in labels
+    assert any(line.startswith("no tighten") for line in expert.log), expert.log
 
 
 def test_the_action_2_grasp_takes_the_strand_below_the_knot(world):

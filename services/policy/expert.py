@@ -6,7 +6,8 @@ lying in its finger gap (if the state says it holds nothing it opens and closes 
 grasp: the right sheds the rope it held and takes the strand hanging below the knot; it reads
 where that strand is from the state, goes round behind it and creeps toward it, re-aimed at every
 control step, until its fingertip sensor sees the rope (closed on the proximity value), then
-closes, and backs off and tries again if the state says it missed; action 3, the set-down. Shipped
+closes, and backs off and tries again if the state says it missed; action 3, the set-down, then
+(session 12) the knot drawn tight between the two hands if both hold the rope. Shipped
 since session 9 (with the 2.2 m handed-over stretch, ``SceneGeometry.handover_base_length_m``).
 ``action2_grasp=False`` is session 8's procedure: the right holds the rope it held from the start
 throughout, and action 2 is the withdrawal (no grasp). ``steps`` gives the overhand's control
@@ -96,6 +97,7 @@ class ExpertPolicy(Policy):
                     self._check_right_grasp,
                 ]
             self.plan.append(lambda: mo.set_down_segments(self.player.left, self.player.right, self.steps))  # type: ignore[union-attr]
+            self.plan.append(self._plan_tighten)
             return
         # the bowknot (the crossed-bights start): fixed moves, each close checked from the state
         segs = mo.bowknot_segments(self.bow_steps, self.bow_withdraw)
@@ -190,6 +192,16 @@ class ExpertPolicy(Policy):
     def _plan_hanging_close(self) -> list[mo.Segment]:
         assert self.player is not None
         return mo.right_close_segments(self.player.left, self.player.right, steps=self.steps)
+
+    def _plan_tighten(self) -> list[mo.Segment]:
+        """Action 3's last move: the knot drawn tight between the two grasps, if the state says both
+        hands hold the rope (a hand that holds nothing has nothing to pull against)."""
+        assert self.state is not None and self.player is not None
+        held = list(self.state.grasped_link)
+        if min(held) < 0:
+            self.log.append(f"no tighten: the hands hold links {held}")
+            return []
+        return mo.tighten_segments(self.player.left, self.player.right, self.steps)
 
     def _check_right_grasp(self) -> list[mo.Segment]:
         """Action 2's close made no grasp (the state's grasped link is -1): open, back off along the

@@ -193,6 +193,9 @@ class OverhandSteps:
     right_close: int = 2
     set_down_hold: int = 0
     set_down: int = 6
+    # session 12, the expert's only (the hand-crafted's right holds nothing to pull against): the
+    # knot drawn tight between the two grasps after the set-down (:func:`tighten_segments`)
+    tighten: int = 4
 
     def __post_init__(self) -> None:
         _check_steps(self)
@@ -329,6 +332,33 @@ def set_down_segments(left: HandPose, right: HandPose, steps: OverhandSteps | No
             st.set_down,
             "set_down",
         ),
+    ]
+
+
+#: action 3's last move (session 12, the expert): with the left holding the end and the right the
+#: strand below the knot, the left rises and the right goes down this much, which draws the knot
+#: tight between them before the judge lets go. Without it the knots lost at the end (a trefoil as
+#: held, an unknot once freed; a slip pulled out by the tug) were 1-3 of 20 a cell (docs/results.md,
+#: "Session 10"); with it the three development seeds that lost theirs kept them (docs/motions.md,
+#: "Session 12")
+TIGHTEN_LEFT_RISE_M = 0.04
+TIGHTEN_RIGHT_DROP_M = 0.06
+
+
+def tighten_segments(left: HandPose, right: HandPose, steps: OverhandSteps | None = None) -> list[Segment]:
+    """Action 3 ends: both hands still closed, the left TIGHTEN_LEFT_RISE_M up and the right
+    TIGHTEN_RIGHT_DROP_M down, pulling the end and the strand below the knot apart."""
+    st = steps or STEPS
+    return [
+        Segment(
+            "action3",
+            left.moved(dz=TIGHTEN_LEFT_RISE_M),
+            right.moved(dz=-TIGHTEN_RIGHT_DROP_M),
+            CLOSED_M,
+            CLOSED_M,
+            st.tighten,
+            "tighten",
+        )
     ]
 
 
