@@ -72,24 +72,26 @@ def world():
 
 @pytest.fixture(scope="module")
 def overhand_runs(world):
+    """(seed, recorder, result, the sim's events, the rope's link count) of each pattern-1 trial."""
     runs = []
     for seed in OVERHAND_SEEDS:
-        rec = Recorder(ExpertPolicy())
-        result = run_trial(world, rec, TrialSpec(f"exp-oh1-{seed}", knot="overhand", pattern=1, seed=seed))
-        runs.append((seed, rec, result))
+        rec, events = Recorder(ExpertPolicy()), []
+        spec = TrialSpec(f"exp-oh1-{seed}", knot="overhand", pattern=1, seed=seed)
+        result = run_trial(world, rec, spec, events=events)
+        runs.append((seed, rec, result, events, world.rope.params.links))
     return runs
 
 
 @pytest.fixture(scope="module")
 def overhand_run(overhand_runs):
-    _, rec, result = overhand_runs[0]
+    _, rec, result, _, _ = overhand_runs[0]
     return rec, result
 
 
 @pytest.fixture(scope="module")
 def knotting_seed(overhand_runs):
     """A seed on which the expert knots here: the negative controls cut or reverse its motion."""
-    for seed, _, result in overhand_runs:
+    for seed, _, result, _, _ in overhand_runs:
         if result.success:
             return seed
     pytest.xfail("the expert knotted on none of the development seeds, so the controls show nothing")
@@ -109,7 +111,7 @@ def test_expert_ties_the_overhand_patterns_2_and_3(world, pattern):
 def test_expert_ties_the_overhand_pattern_1(overhand_runs):
     # all 4 knotted on the reference machine (session 6, about 85% of development seeds); at least 2
     # asserted, a margin for other machines' chaotic physics
-    outcomes = {seed: (result.success, result.reason) for seed, _, result in overhand_runs}
+    outcomes = {seed: (result.success, result.reason) for seed, _, result, _, _ in overhand_runs}
     assert sum(ok for ok, _ in outcomes.values()) >= 2, outcomes
 
 
@@ -306,17 +308,12 @@ def test_action_2_backs_off_and_tries_again_after_a_missed_grasp():
     assert any(line.startswith("no tighten") for line in expert.log), expert.log
 
 
-def test_the_action_2_grasp_takes_the_strand_below_the_knot(world):
-    # real physics, two development seeds: the right sheds its rope and then holds a link of the
-    # strand hanging below the knot (a grasp made after action 2 began); 12 of 12 on the reference
-    # machine (session 7), >= 1 of 2 asserted
+def test_the_action_2_grasp_takes_the_strand_below_the_knot(overhand_runs):
+    # real physics, the pattern-1 trials above: the right sheds its rope and then holds a link of
+    # the strand hanging below the knot (a grasp made after action 2 began); 12 of 12 development
+    # seeds on the reference machine (session 7), at least half asserted
     taken = []
-    for seed in (20003, 20005):
-        events: list = []
-        expert = ExpertPolicy(action2_grasp=True)
-        spec = TrialSpec(f"exp-grasp-{seed}", knot="overhand", pattern=1, seed=seed)
-        run_trial(world, expert, spec, events=events)
-        links = world.rope.params.links
+    for _, _, _, events, links in overhand_runs:
         began = next(e.step for e in events if e.kind == "phase" and e.name == "action2")
         made = [
             e.detail["link"]
@@ -324,7 +321,7 @@ def test_the_action_2_grasp_takes_the_strand_below_the_knot(world):
             if e.kind == "grasp" and e.name == "made" and e.detail.get("side") == "right" and e.step >= began
         ]
         taken.append(bool(made) and made[-1] >= links - mo.HANGING_SEARCH_LINKS - 2)
-    assert sum(taken) >= 1, taken
+    assert sum(taken) >= len(taken) // 2, taken
 
 
 #: development seeds on which the expert's bowknot was judged a bow on the reference machine
