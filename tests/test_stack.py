@@ -78,7 +78,9 @@ def test_up_status_health_and_clean_sigint(tmp_path, procs: Procs) -> None:
         replies: list[dict] = []
 
         def sim_info() -> bool:
-            replies[:] = [json.loads(r.ok.payload.to_bytes()) for r in session.get(info_key, timeout=3) if r.ok]
+            replies[:] = [
+                json.loads(r.ok.payload.to_bytes()) for r in session.get(info_key, timeout=3) if r.ok
+            ]
             return bool(replies)
 
         assert wait_until(sim_info, 20, poll_s=0.5), f"no answer on {info_key}"
