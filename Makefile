@@ -55,8 +55,8 @@ bench: setup
 # overhand (pattern 1) and 15 successful bowknot demonstrations by the expert, the small config.
 # collect keeps successful runs only and stops with an error when too few succeed.
 model: setup
-	$(BIN)/knotlab collect --policy expert --knot overhand --pattern 1 --trials 15 --out data/demos/exp1
-	$(BIN)/knotlab collect --policy expert --knot bowknot --trials 15 --seed 21000 --out data/demos/exp1
+	$(BIN)/knotlab collect --policy expert --knot overhand --pattern 1 --trials 15 --workers 2 --out data/demos/exp1
+	$(BIN)/knotlab collect --policy expert --knot bowknot --trials 15 --seed 21000 --workers 2 --out data/demos/exp1
 	$(BIN)/knotlab train --data data/demos/exp1 --config small --out models/default
 
 clean:
