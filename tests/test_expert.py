@@ -9,13 +9,14 @@ seeds that knot.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 
 from knotlab import robot as rb
 from knotlab.inproc import run_trial
-from knotlab.messages import Command, Observation, State, TrialSpec
+from knotlab.messages import Command, Event, Observation, Result, State, TrialSpec
 from knotlab.policy import motions as mo
 from knotlab.policy.expert import ExpertPolicy
 from knotlab.policy.handcrafted import HandcraftedPolicy
@@ -70,30 +71,38 @@ def world():
     w.close()
 
 
+class OverhandRun(NamedTuple):
+    """One pattern-1 trial of the expert, kept for the tests that read it."""
+
+    seed: int
+    recorder: Recorder
+    result: Result
+    events: list[Event]  # the sim's events
+    links: int  # the rope's link count
+
+
 @pytest.fixture(scope="module")
-def overhand_runs(world):
-    """(seed, recorder, result, the sim's events, the rope's link count) of each pattern-1 trial."""
+def overhand_runs(world) -> list[OverhandRun]:
     runs = []
     for seed in OVERHAND_SEEDS:
         rec, events = Recorder(ExpertPolicy()), []
         spec = TrialSpec(f"exp-oh1-{seed}", knot="overhand", pattern=1, seed=seed)
         result = run_trial(world, rec, spec, events=events)
-        runs.append((seed, rec, result, events, world.rope.params.links))
+        runs.append(OverhandRun(seed, rec, result, events, world.rope.params.links))
     return runs
 
 
 @pytest.fixture(scope="module")
 def overhand_run(overhand_runs):
-    _, rec, result, _, _ = overhand_runs[0]
-    return rec, result
+    return overhand_runs[0].recorder, overhand_runs[0].result
 
 
 @pytest.fixture(scope="module")
 def knotting_seed(overhand_runs):
     """A seed on which the expert knots here: the negative controls cut or reverse its motion."""
-    for seed, _, result, _, _ in overhand_runs:
-        if result.success:
-            return seed
+    for run in overhand_runs:
+        if run.result.success:
+            return run.seed
     pytest.xfail("the expert knotted on none of the development seeds, so the controls show nothing")
 
 
@@ -111,7 +120,7 @@ def test_expert_ties_the_overhand_patterns_2_and_3(world, pattern):
 def test_expert_ties_the_overhand_pattern_1(overhand_runs):
     # all 4 knotted on the reference machine (session 6, about 85% of development seeds); at least 2
     # asserted, a margin for other machines' chaotic physics
-    outcomes = {seed: (result.success, result.reason) for seed, _, result, _, _ in overhand_runs}
+    outcomes = {run.seed: (run.result.success, run.result.reason) for run in overhand_runs}
     assert sum(ok for ok, _ in outcomes.values()) >= 2, outcomes
 
 
@@ -291,6 +300,18 @@ def test_action_2_creeps_until_the_proximity_sensor_sees_the_rope():
     assert any("proximity 0.50 after 12 mm" in line for line in expert.log), expert.log
 
 
+def test_the_tighten_follows_only_the_action_2_grasp():
+    # session 8's procedure (the right on the rope it held from the start) keeps its measured end
+    spec = TrialSpec("plan", knot="overhand", pattern=1, seed=0)
+    plans = {}
+    for grasp in (True, False):
+        expert = ExpertPolicy(action2_grasp=grasp)
+        expert.reset(spec)
+        plans[grasp] = expert.plan
+    assert any(getattr(item, "__name__", "") == "_plan_tighten" for item in plans[True])
+    assert not any(getattr(item, "__name__", "") == "_plan_tighten" for item in plans[False])
+
+
 def test_action_2_gives_up_the_creep_when_the_sensor_sees_nothing():
     expert, labels = _drive_expert(proximity_at_mm=None, grasps=True)
     limit = round((mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M) / mo.PROXIMITY_STEP_M)
@@ -313,14 +334,14 @@ def test_the_action_2_grasp_takes_the_strand_below_the_knot(overhand_runs):
     # the strand hanging below the knot (a grasp made after action 2 began); 12 of 12 development
     # seeds on the reference machine (session 7), at least half asserted
     taken = []
-    for _, _, _, events, links in overhand_runs:
-        began = next(e.step for e in events if e.kind == "phase" and e.name == "action2")
+    for run in overhand_runs:
+        began = next(e.step for e in run.events if e.kind == "phase" and e.name == "action2")
         made = [
             e.detail["link"]
-            for e in events
+            for e in run.events
             if e.kind == "grasp" and e.name == "made" and e.detail.get("side") == "right" and e.step >= began
         ]
-        taken.append(bool(made) and made[-1] >= links - mo.HANGING_SEARCH_LINKS - 2)
+        taken.append(bool(made) and made[-1] >= run.links - mo.HANGING_SEARCH_LINKS - 2)
     assert sum(taken) >= len(taken) // 2, taken
 
 

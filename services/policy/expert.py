@@ -7,7 +7,7 @@ grasp: the right sheds the rope it held and takes the strand hanging below the k
 where that strand is from the state, goes round behind it and creeps toward it, re-aimed at every
 control step, until its fingertip sensor sees the rope (closed on the proximity value), then
 closes, and backs off and tries again if the state says it missed; action 3, the set-down, then
-(session 12) the knot drawn tight between the two hands if both hold the rope. Shipped
+(session 12) the knot drawn tight between the two grasps if both hands hold the rope. Shipped
 since session 9 (with the 2.2 m handed-over stretch, ``SceneGeometry.handover_base_length_m``).
 ``action2_grasp=False`` is session 8's procedure: the right holds the rope it held from the start
 throughout, and action 2 is the withdrawal (no grasp). ``steps`` gives the overhand's control
@@ -97,7 +97,10 @@ class ExpertPolicy(Policy):
                     self._check_right_grasp,
                 ]
             self.plan.append(lambda: mo.set_down_segments(self.player.left, self.player.right, self.steps))  # type: ignore[union-attr]
-            self.plan.append(self._plan_tighten)
+            if self.action2_grasp:
+                # session 12's tighten pulls the end against the strand the grasp took; session 8's
+                # procedure (the right on the rope it held from the start) stays as it was measured
+                self.plan.append(self._plan_tighten)
             return
         # the bowknot (the crossed-bights start): fixed moves, each close checked from the state
         segs = mo.bowknot_segments(self.bow_steps, self.bow_withdraw)
