@@ -6,6 +6,7 @@ stdout carries only a command's own output (tables, JSON); logs and the config d
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -495,7 +496,7 @@ def train(
     seed: Annotated[int, typer.Option(help="training seed")] = 0,
 ) -> None:
     """Train the paper's CAE-LSTM on recorded episodes: the CAE on the images, then the LSTM on
-    [image features, joints, proximity] scaled to [-1, 1]; writes a checkpoint the cae-lstm policy loads."""
+    the image features, joints and proximity, each scaled to -1..1; writes a checkpoint the cae-lstm policy loads."""
     from knotlab.policy.cae_lstm_train import TrainingError, TrainSettings
     from knotlab.policy.cae_lstm_train import train as run_training
 
@@ -516,8 +517,19 @@ def train(
             "lstm": bar.add_task("LSTM (sequences)", total=lstm_epochs, note=""),
         }
 
+        # a log file sees no live bar (rich draws it only on a terminal): a line every 5% instead
+        logged = not sys.stderr.isatty()
+        started = time.monotonic()
+
         def tick(stage: str, epoch: int, epochs: int, loss: float) -> None:
             bar.update(tasks[stage], completed=epoch + 1, note=f"loss {loss:.5f}")
+            every = max(1, epochs // 20)
+            if logged and ((epoch + 1) % every == 0 or epoch + 1 == epochs):
+                typer.echo(
+                    f"train {stage} epoch {epoch + 1}/{epochs} loss {loss:.5f} "
+                    f"({time.monotonic() - started:.0f} s)",
+                    err=True,
+                )
 
         try:
             meta = run_training(data, out, settings, tick)

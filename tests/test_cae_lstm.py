@@ -7,6 +7,7 @@ the learning machinery, not knotting success (docs/learning.md)."""
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -119,6 +120,14 @@ def test_the_policy_acts_from_camera_joints_and_proximity_alone(demos, model) ->
     assert np.array_equal(first.targets, commands[0].targets)
     again = policy.act(Observation("learned", 0, 0.0, steps[0].joints, steps[0].proximity, steps[0].image))
     assert not np.array_equal(again.targets, first.targets)
+    # it acts as long as the longest demonstration and a tenth more, then says done (holding still)
+    longest = max(len(list(EpisodeReader(f).steps())) for f in demos.glob("*.mcap"))
+    assert json.loads((out / "config.json").read_text())["data"]["longest_steps"] == longest
+    assert policy.horizon == math.ceil(longest * 1.1)
+    policy.reset(spec)
+    obs = Observation("learned", 0, 0.0, steps[0].joints, steps[0].proximity, steps[0].image)
+    done = [policy.act(obs).done for _ in range(policy.horizon + 1)]
+    assert done == [False] * policy.horizon + [True]
 
 
 def test_bad_checkpoints_and_data_are_refused_by_name(demos, model, tmp_path) -> None:
@@ -213,6 +222,17 @@ def test_knotlab_train_explains_itself_and_refuses_bad_input_in_one_line(demos, 
         done = subprocess.run([knotlab, "train", *args], capture_output=True, text=True, timeout=120)
         assert done.returncode == 2 and says in done.stderr and "Traceback" not in done.stderr, done.stderr
     assert not (tmp_path / "m").exists()
+    # a training whose log goes to a file (no terminal: no live bar) says how far it is in lines
+    done = subprocess.run(
+        [knotlab, "train", "--data", str(demos), "--out", str(tmp_path / "ok"), "--keep", "all"]
+        + ["--cae-epochs", "2", "--lstm-epochs", "40"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "train cae epoch 2/2" in done.stderr and "train lstm epoch 40/40" in done.stderr, done.stderr
+    assert (tmp_path / "ok" / "model.safetensors").is_file()
 
 
 def test_the_hidden_states_of_learned_trials_are_analysed_as_in_the_paper(demos, model, tmp_path) -> None:

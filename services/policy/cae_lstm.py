@@ -12,6 +12,7 @@ A checkpoint is a folder written by :mod:`.cae_lstm_train` (``model.safetensors`
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,8 @@ from .cae_lstm_model import CAE, ModelConfig, Scaler, StepLSTM, images_to_tensor
 from .cae_lstm_train import CHECKPOINT_FORMAT
 
 DEFAULT_MODEL_DIR = Settings.model_fields["model_dir"].default  # KNOTLAB_MODEL_DIR's default
+#: a learned trial lasts the longest demonstration's steps times this, then the policy says done
+HORIZON_MARGIN = 1.1
 
 
 class CheckpointError(PolicyError):
@@ -111,7 +114,13 @@ class CaeLstmPolicy(Policy):
         self.model_dir = Path(model_dir) if model_dir is not None else DEFAULT_MODEL_DIR
         self.meta, self.cae, self.lstm, self.scaler = _shared_checkpoint(self.model_dir)
         self.features = int(self.meta["model"]["features"])
+        # the paper's robot plays a motion as long as its demonstrations and stops: here the
+        # longest demonstration's steps and a tenth more (a checkpoint without it acts until the
+        # trial's time limit)
+        longest = int(self.meta.get("data", {}).get("longest_steps", 0))
+        self.horizon = math.ceil(longest * HORIZON_MARGIN) if longest > 0 else None
         self._state: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._t = 0
         torch.set_num_threads(1)  # one trial per core: replicas scale out, not up
 
     @property
@@ -120,9 +129,13 @@ class CaeLstmPolicy(Policy):
 
     def reset(self, spec: TrialSpec) -> None:
         self._state = None  # h0 = c0 = 0, as in the paper
+        self._t = 0
 
     @torch.no_grad()
     def act(self, obs: Observation) -> Command:
+        if self.horizon is not None and self._t >= self.horizon:
+            return Command(obs.trial_id, obs.step, obs.joints.copy(), done=True)
+        self._t += 1
         features = self.cae.encode(images_to_tensor(obs.image[None]))[0].numpy().astype(np.float64)
         x = np.concatenate([features, obs.joints, [obs.proximity]])
         scaled = torch.from_numpy(self.scaler.scale(x))[None, None]

@@ -270,6 +270,8 @@ def train(
             "digest": episodes.digest,
             "episodes": len(episodes.files),
             "steps": episodes.steps,
+            # the learned policy acts this long and no longer (cae_lstm.CaeLstmPolicy.horizon)
+            "longest_steps": max(len(j) for j in episodes.joints),
             "keep": settings.keep,
             "files": episodes.files,
         },
