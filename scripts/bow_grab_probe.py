@@ -52,7 +52,7 @@ P: dict[str, float] = {
     "left_tail_m": 0.60,  # left tail from its turn: over the box, the rest on the table
     "arch_m": 0.18,  # the right tail's arch over to the left hand, above the hands' midpoint
     "yaw_deg": 90.0,  # the right's level fingers point this far from forward toward the left hand
-    "grab_z_m": 0.90,  # the left tail's link nearest this height is the one gone for
+    "grab_z_m": 0.92,  # the left tail's link nearest this height is the one gone for
     "open_m": 0.020,  # the right's opening for the grasp (34 mm let its own turn into the gap)
     "around_back_m": 0.05,  # the approach comes from this far back along the fingers
     "withdraw_steps": 12,
