@@ -345,33 +345,46 @@ def test_the_action_2_grasp_takes_the_strand_below_the_knot(overhand_runs):
     assert sum(taken) >= len(taken) // 2, taken
 
 
-#: development seeds on which the expert's bowknot was judged a bow on the reference machine
-#: (session 11, docs/motions.md "The bowknot"); picked to keep a real success in the suite
-BOW_SEEDS = (20001, 20002)
+#: development seeds on which the expert's bowknot (the proximity grasp) was judged a bow on the
+#: reference machine (session 14, docs/motions.md "The bowknot's proximity grasp"); picked to keep a
+#: real success in the suite
+BOW_SEEDS = (20000, 20005)
 
 
 @pytest.fixture(scope="module")
 def bow_runs(world):
-    return [
-        (seed, run_trial(world, ExpertPolicy(), TrialSpec(f"exp-bow-{seed}", knot="bowknot", seed=seed)))
-        for seed in BOW_SEEDS
-    ]
+    runs = []
+    for seed in BOW_SEEDS:
+        events: list = []
+        result = run_trial(
+            world, ExpertPolicy(), TrialSpec(f"exp-bow-{seed}", knot="bowknot", seed=seed), events=events
+        )
+        runs.append((seed, result, events))
+    return runs
 
 
 def test_expert_ties_the_bowknot(bow_runs):
-    # 2 of 2 on the reference machine (and 20/20 on the evaluation seeds); at least 1 asserted, a
-    # margin for other machines' physics
-    outcomes = {seed: (r.success, r.knot_found, r.reason) for seed, r in bow_runs}
+    # 2 of 2 on the reference machine; at least 1 asserted, a margin for other machines' physics
+    outcomes = {seed: (r.success, r.knot_found, r.reason) for seed, r, _ in bow_runs}
     assert sum(ok for ok, _, _ in outcomes.values()) >= 1, outcomes
-    for _, r in bow_runs:
+    for _, r, _ in bow_runs:
         if r.success:  # a bow is a slip knot already as the hands hold it, not made by the judge
             assert r.invariants["held"]["slip"] and r.knot_found == "bow"
+    # action 2 is the proximity-guided grasp: the right closed on the left tail (links from the
+    # left end, before the left turn) after its fingertip sensor saw the rope
+    for _, _, events in bow_runs:
+        made = [
+            e.detail["link"]
+            for e in events
+            if e.kind == "grasp" and e.name == "made" and e.detail.get("side") == "right"
+        ]
+        assert made and made[-1] < mo.BOW_TAIL_LINKS[1], made
 
 
 def test_the_bowknot_with_one_bight_not_passed_is_no_bow(world, bow_runs):
     # the right keeps its turn on its fingers (it does not withdraw): only the left's bight passes
     # through a turn, a slip knot with one bight at most, on a seed that bowed
-    seed = next((s for s, r in bow_runs if r.success), None)
+    seed = next((s for s, r, _ in bow_runs if r.success), None)
     if seed is None:
         pytest.xfail("no bow on the development seeds here, so the control shows nothing")
     result = run_trial(
@@ -382,14 +395,63 @@ def test_the_bowknot_with_one_bight_not_passed_is_no_bow(world, bow_runs):
     assert not result.success and result.knot_found != "bow", result.reason
 
 
+def _drive_bow_expert(right_grasps: list[int], proximity_at_mm: float = 18.0, steps: int = 200):
+    """The expert's bowknot fed synthetic observations: a still rope whose left tail runs from the
+    left hand down over the box (links 10-40), the fingertip sensor answering 0.5 once the right
+    has crept ``proximity_at_mm``; each close of the right (in turn) holds the link of
+    ``right_grasps`` (-1: nothing). Returns the expert, the segments' labels and the right's poses."""
+    expert = ExpertPolicy()
+    expert.reset(TrialSpec("synthetic-bow", knot="bowknot", seed=0))
+    rope = np.zeros((120, 3), dtype=np.float32)
+    rope[:, :] = (0.45, 0.0, 0.71)
+    rope[10:41] = np.linspace((0.44, 0.15, 1.0), (0.44, -0.04, 0.82), 31)
+    q = mo.solve(*mo.start_poses("bowknot"), mo.HOOK_M, mo.HOOK_M, rb.HOME_Q)
+    labels, poses, closes, held = [], [], 0, -1
+    for step in range(steps):
+        seg = expert.player.segment if expert.player else None
+        label = seg.label if seg else ""
+        if label == "right_close" and held == -1:
+            held = right_grasps[min(closes, len(right_grasps) - 1)]
+            closes += 1
+        elif label in ("right_reopen", "right_back_off"):
+            held = -1
+        expert.observe_state(
+            State("synthetic-bow", step, 0.2 * step, rope_points_m=rope, grasped_link=[100, held])
+        )
+        proximity = 0.5 if label == "right_creep" and expert.creep_m * 1000 >= proximity_at_mm else 0.0
+        cmd = expert.act(Observation("synthetic-bow", step, 0.2 * step, joints=q, proximity=proximity))
+        labels.append(expert.player.segment.label if expert.player.segment else "")
+        poses.append(expert.player.right)
+        if cmd.done:
+            return expert, labels, poses
+        q = cmd.targets
+    raise AssertionError(f"the expert did not finish in {steps} steps: {labels}")
+
+
+def test_the_bowknot_grasp_creeps_along_the_inward_fingers_and_refuses_the_wrong_strand():
+    # the right's first close takes link 100 (the right tail's bight, which the left holds): not
+    # its strand, so it backs off and goes again; the second takes the left tail's link 25
+    expert, labels, poses = _drive_bow_expert([100, 25])
+    assert labels.count("right_back_off") > 0 and expert.right_retries == 1
+    assert any("not its strand" in line for line in expert.log), expert.log
+    assert expert.log[-1] == "right holds link 25 after 1 retries"
+    # the creep runs along the fingers turned toward the left hand (+y), 6 mm a step
+    creeps = [p for p, lab in zip(poses, labels, strict=True) if lab == "right_creep"]
+    assert len(creeps) >= 2
+    step = np.subtract(creeps[1].pos, creeps[0].pos)
+    assert step[1] == pytest.approx(mo.PROXIMITY_STEP_M, abs=1e-6) and abs(step[0]) < 1e-6
+    # action 3 follows: both withdraw and draw apart, nothing opened before the end
+    assert labels[-1] == "hold" and "withdraw" in labels and "apart" in labels
+
+
 def test_bow_step_counts_are_checked_and_the_handcrafted_plays_the_experts_moves():
     with pytest.raises(ValueError, match="BowSteps.withdraw"):
         mo.BowSteps(withdraw=0)
 
     def targets(steps: mo.BowSteps) -> int:
-        player = mo.SegmentPlayer(rb.HOME_Q, mo.START["left"], mo.START["right"], (mo.HOOK_M, mo.HOOK_M))
+        player = mo.SegmentPlayer(rb.HOME_Q, *mo.start_poses("bowknot"), (mo.HOOK_M, mo.HOOK_M))
         n = 0
-        for seg in mo.bowknot_segments(steps):
+        for seg in mo.bowknot_segments(steps=steps):
             player.start(seg)
             while player.busy:
                 player.next_q()
@@ -405,3 +467,17 @@ def test_bow_step_counts_are_checked_and_the_handcrafted_plays_the_experts_moves
     prog = program("bowknot", None)
     assert len(prog) == n
     assert [p for p, _ in prog][:: n - 1] == ["initial", "action3"]
+
+
+@pytest.mark.parametrize("knot", ["overhand", "bowknot"])
+def test_the_policies_start_poses_are_the_scenarios(knot):
+    # the expert and the hand-crafted programme move from motions.start_poses(knot); the world
+    # starts the robot at scenario.initial_posture(geometry, knot): the bowknot's left hand level
+    from knotlab.sim.scenario import initial_posture
+
+    q = initial_posture(SceneGeometry(), knot)
+    for side, pose in zip(rb.SIDES, mo.start_poses(knot), strict=True):
+        T = rb.fk(side, q[rb.arm_slice(side)], "tcp")
+        assert np.allclose(T[:3, 3], pose.pos, atol=1e-3), side
+        assert np.allclose(T[:3, 2], pose.approach(), atol=1e-3), side
+    assert mo.start_poses("bowknot")[0].pitch_rad != mo.start_poses("overhand")[0].pitch_rad

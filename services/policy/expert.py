@@ -12,11 +12,15 @@ since session 9 (with the 2.2 m handed-over stretch, ``SceneGeometry.handover_ba
 ``action2_grasp=False`` is session 8's procedure: the right holds the rope it held from the start
 throughout, and action 2 is the withdrawal (no grasp). ``steps`` gives the overhand's control
 steps per segment (:class:`~.motions.OverhandSteps`, default ``motions.STEPS``).
-Bowknot (session 11, the crossed-bights start: docs/motions.md, "The bowknot"): action 1, the
-left closes on the bight laid along its finger gap; action 2, the right closes on its own (each
-close checked from the state and made again if it missed); action 3, both withdraw from their turns
-together, which passes each bight through a turn, and draw apart. There is no proximity-guided
-grasp in the bowknot yet: the right's bight is laid in its gap.
+Bowknot (session 14: docs/motions.md, "The bowknot's proximity grasp"): action 1, the left (level)
+closes on the right tail's bight laid along its finger gap (checked from the state, closed again if
+it missed); action 2 is the paper's grasp: the right levels its fingers, turned toward the left
+hand, reads from the state where the left tail runs from the left turn over the box, goes behind
+its link nearest the grab height and creeps toward it along its fingers, re-aimed at every step,
+until its fingertip sensor sees the rope, then closes; if the state says it holds nothing or
+another strand (the right tail's bight, its own turn) it backs off and tries again; action 3, both
+tip their fingers straight down together, which slides each turn over the strand that hand holds,
+and draw apart.
 
 It knows the world only through Observations and the privileged State (never ``knotlab.sim``).
 Safety: no target is sent that brings the two grippers' envelopes closer than
@@ -102,14 +106,20 @@ class ExpertPolicy(Policy):
                 # procedure (the right on the rope it held from the start) stays as it was measured
                 self.plan.append(self._plan_tighten)
             return
-        # the bowknot (the crossed-bights start): fixed moves, each close checked from the state
-        segs = mo.bowknot_segments(self.bow_steps, self.bow_withdraw)
+        # the bowknot (session 14): action 1 the left's close (checked), action 2 the right's
+        # proximity-guided grasp of the left tail, action 3 both withdraw and draw apart
+        segs = mo.bowknot_start_segments(self.bow_steps)
         self.plan = [
             *segs[:3],
             self._check_close("left", "action1"),
-            *segs[3:5],
-            self._check_close("right", "action2"),
-            *segs[5:],
+            segs[3],
+            self._plan_bow_approach,
+            self._creep(self._bow_aim, mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M),
+            self._plan_bow_close,
+            self._check_right_grasp,
+            lambda: mo.bow_withdraw_segments(
+                self.player.left, self.player.right, self.bow_steps, self.bow_withdraw
+            ),  # type: ignore[union-attr]
         ]
 
     def observe_state(self, state: State) -> None:
@@ -183,7 +193,7 @@ class ExpertPolicy(Policy):
                 return []
             self.creep_m = (done + 1) * mo.PROXIMITY_STEP_M
             base = aim() if aim is not None else start[0]
-            pose = base.moved(*(mo.approach_vector(base.pitch_rad) * self.creep_m))
+            pose = base.moved(*(base.approach() * self.creep_m))
             left_open, right_open = self.player.opening
             return [
                 mo.Segment("action2", self.player.left, pose, left_open, right_open, 1, "right_creep"),
@@ -206,31 +216,76 @@ class ExpertPolicy(Policy):
             return []
         return mo.tighten_segments(self.player.left, self.player.right, self.steps)
 
+    def _plan_bow_approach(self) -> list[mo.Segment]:
+        """Action 2 of the bowknot: go behind the left tail where it runs from the left turn over
+        the box (read from the state: of those links, the one nearest the grab height)."""
+        pts = self._rope()
+        assert self.player is not None
+        lo, hi = mo.BOW_TAIL_LINKS
+        y0, y1 = mo.BOW_TAIL_Y_M
+        near = [
+            i
+            for i in range(lo, min(hi, len(pts)))
+            if y0 <= pts[i][1] <= y1 and pts[i][2] > mo.BOW_TAIL_MIN_Z_M
+        ]
+        if not near:  # the tail is not where the start lays it: go for the nearest of its links anyway
+            near = list(range(lo, min(hi, len(pts))))
+        self.hanging_link = min(near, key=lambda i: abs(pts[i][2] - mo.BOW_GRAB_Z_M))
+        self.log.append(f"left tail's link {self.hanging_link} at {np.round(pts[self.hanging_link], 3)}")
+        return mo.bow_approach_segments(self.player.left, pts[self.hanging_link], self.bow_steps)
+
+    def _bow_aim(self) -> mo.HandPose:
+        """Where the bowknot's creep starts from, re-read at every step: behind the left tail's link."""
+        return mo.bow_grab_pregrasp(self._rope()[self.hanging_link])
+
+    def _plan_bow_close(self) -> list[mo.Segment]:
+        assert self.player is not None
+        st = self.bow_steps
+        return mo.right_close_segments(
+            self.player.left,
+            self.player.right,
+            open_m=mo.BOW_GRAB_OPEN_M,
+            centre_steps=st.right_centre,
+            close_steps=st.right_close,
+        )
+
+    def _right_holds_its_strand(self, held: int) -> bool:
+        """Whether the right's grasp is the one action 2 is for: the overhand's, any rope (the
+        strand below the knot is the only one there); the bowknot's, the left tail (not the right
+        tail's bight the left holds, nor its own turn)."""
+        if self.spec is not None and self.spec.knot == "bowknot":
+            return mo.BOW_TAIL_LINKS[0] - 2 <= held < mo.BOW_TAIL_LINKS[1]
+        return held >= 0
+
     def _check_right_grasp(self) -> list[mo.Segment]:
-        """Action 2's close made no grasp (the state's grasped link is -1): open, back off along the
-        approach and go for the strand again (at most ``GRASP_RETRIES`` times)."""
+        """Action 2's close made no grasp (the state's grasped link is -1) or took the wrong strand:
+        open, back off along the approach and go for the strand again (at most ``GRASP_RETRIES``
+        times)."""
         assert self.state is not None and self.player is not None
         held = self.state.grasped_link[1]
-        if held >= 0 or self.right_retries >= GRASP_RETRIES:
+        if self._right_holds_its_strand(held) or self.right_retries >= GRASP_RETRIES:
             self.log.append(f"right holds link {held} after {self.right_retries} retries")
             return []
+        self.log.append(f"right holds link {held}: not its strand, again")
         self.right_retries += 1
         left, right = self.player.left, self.player.right
-        back = right.moved(dx=-(mo.CENTRE_ADVANCE_M + mo.HANGING_BACK_M))
+        opening = mo.BOW_GRAB_OPEN_M if self.spec is not None and self.spec.knot == "bowknot" else mo.OPEN_M
+        back = right.moved(*(-right.approach() * (mo.CENTRE_ADVANCE_M + mo.HANGING_BACK_M)))
         return [
-            mo.Segment("action2", left, right, mo.CLOSED_M, mo.OPEN_M, 1, "right_reopen"),
-            mo.Segment("action2", left, back, mo.CLOSED_M, mo.OPEN_M, 3, "right_back_off"),
-            self._plan_hanging_retry,  # type: ignore[list-item]
+            mo.Segment("action2", left, right, mo.CLOSED_M, opening, 1, "right_reopen"),
+            mo.Segment("action2", left, back, mo.CLOSED_M, opening, 3, "right_back_off"),
+            self._plan_grasp_retry,  # type: ignore[list-item]
         ]
 
-    def _plan_hanging_retry(self) -> list[mo.Segment]:
-        assert self.player is not None
+    def _plan_grasp_retry(self) -> list[mo.Segment]:
+        assert self.player is not None and self.spec is not None
+        bow = self.spec.knot == "bowknot"
+        aim = self._bow_aim if bow else self._hanging_aim
+        opening = mo.BOW_GRAB_OPEN_M if bow else mo.OPEN_M
         return [
-            mo.Segment(
-                "action2", self.player.left, self._hanging_aim(), mo.CLOSED_M, mo.OPEN_M, 3, "right_behind"
-            ),
-            self._creep(self._hanging_aim, mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M),  # type: ignore[list-item]
-            self._plan_hanging_close,  # type: ignore[list-item]
+            mo.Segment("action2", self.player.left, aim(), mo.CLOSED_M, opening, 3, "right_behind"),
+            self._creep(aim, mo.HANGING_BACK_M + mo.HANGING_CREEP_SLACK_M),  # type: ignore[list-item]
+            self._plan_bow_close if bow else self._plan_hanging_close,  # type: ignore[list-item]
             self._check_right_grasp,  # type: ignore[list-item]
         ]
 
@@ -254,7 +309,7 @@ class ExpertPolicy(Policy):
         self._obs = obs
         if self.player is None:
             self.player = mo.SegmentPlayer(
-                obs.joints, mo.START["left"], mo.START["right"], (mo.HOOK_M, mo.HOOK_M)
+                obs.joints, *mo.start_poses(self.spec.knot), (mo.HOOK_M, mo.HOOK_M)
             )
         pl = self.player
         if not pl.busy and not self._next_segment(obs):

@@ -3,8 +3,9 @@
 One programme per knot and overhand pattern, built once and played open loop: no state, no
 proximity feedback. The overhand is :func:`motions.overhand_segments`: the expert's moves without
 its grasp check and retries, action 2 going for the strand where it hangs in the nominal state and
-advancing a fixed distance; the bowknot is :func:`motions.bowknot_segments`, the expert's moves
-without its grasp checks.
+advancing a fixed distance; the bowknot is :func:`motions.bowknot_segments`: the expert's moves
+without its grasp checks, action 2 going for the left tail where it lies in the nominal state and
+advancing a fixed distance.
 Deterministic: the same spec gives the same commands.
 """
 
@@ -25,12 +26,12 @@ def program(knot: str, pattern: int | None) -> tuple[tuple[str, np.ndarray], ...
     """The fixed (phase, 14 joint targets) sequence of a knot and pattern, from the start posture."""
     if not (knot == "bowknot" or (knot == "overhand" and pattern in (1, 2, 3))):
         raise PolicyError(f"handcrafted: no programme for {(knot, pattern)}")
-    q0 = mo.solve(mo.START["left"], mo.START["right"], mo.HOOK_M, mo.HOOK_M, mo.rb.HOME_Q)
-    player = mo.SegmentPlayer(q0, mo.START["left"], mo.START["right"], (mo.HOOK_M, mo.HOOK_M))
+    left, right = mo.start_poses(knot)
+    q0 = mo.solve(left, right, mo.HOOK_M, mo.HOOK_M, mo.rb.HOME_Q)
+    player = mo.SegmentPlayer(q0, left, right, (mo.HOOK_M, mo.HOOK_M))
     out: list[tuple[str, np.ndarray]] = []
     # the overhand is the same for every pattern: the grasp points lie on the rope laid by the right
-    # hand; the bowknot's moves read nothing from the state, so they are the expert's without its
-    # grasp checks
+    # hand; the bowknot goes for the left tail where it lies in the nominal state
     for seg in mo.overhand_segments() if knot == "overhand" else mo.bowknot_segments():
         player.start(seg)
         while player.busy:

@@ -304,15 +304,24 @@ def hanging_approach_segments(
 
 
 def right_close_segments(
-    left: HandPose, right: HandPose, advance_m: float = 0.0, steps: OverhandSteps | None = None
+    left: HandPose,
+    right: HandPose,
+    advance_m: float = 0.0,
+    steps: OverhandSteps | None = None,
+    open_m: float = OPEN_M,
+    centre_steps: int | None = None,
+    close_steps: int | None = None,
 ) -> list[Segment]:
-    """Action 2 ends: the right advances ``advance_m`` plus CENTRE_ADVANCE_M (fingertip -> the rope
-    at the pads' centre) along its level approach, then closes."""
+    """Action 2 ends: the right, open ``open_m``, advances ``advance_m`` plus CENTRE_ADVANCE_M
+    (fingertip -> the rope at the pads' centre) along its approach, then closes. The segments' steps
+    are the overhand's (``steps``) unless ``centre_steps`` / ``close_steps`` say (the bowknot's)."""
     st = steps or STEPS
-    at = right.moved(*(approach_vector(right.pitch_rad) * (advance_m + CENTRE_ADVANCE_M)))
+    at = right.moved(*(right.approach() * (advance_m + CENTRE_ADVANCE_M)))
+    centre = st.right_centre if centre_steps is None else centre_steps
+    close = st.right_close if close_steps is None else close_steps
     return [
-        Segment("action2", left, at, CLOSED_M, OPEN_M, st.right_centre, "right_centre"),
-        Segment("action2", left, at, CLOSED_M, CLOSED_M, st.right_close, "right_close"),
+        Segment("action2", left, at, CLOSED_M, open_m, centre, "right_centre"),
+        Segment("action2", left, at, CLOSED_M, CLOSED_M, close, "right_close"),
     ]
 
 
@@ -393,7 +402,19 @@ def approach_vector(pitch_rad: float) -> np.ndarray:
     return HandPose((0.0, 0.0, 0.0), pitch_rad).approach()
 
 
-# ------------------------------------------------------------------ the bowknot (session 11)
+# ------------------------------------------------------------------ the bowknot (session 14)
+#: the bowknot's start: the left hand level (the scenario's ``bow_left_pitch_rad``), the right as
+#: the overhand's (75 deg up)
+BOW_LEFT_START_PITCH_RAD = 0.0
+BOW_START = {"left": replace(START["left"], pitch_rad=BOW_LEFT_START_PITCH_RAD), "right": START["right"]}
+
+
+def start_poses(knot: str) -> tuple[HandPose, HandPose]:
+    """The hands' poses (left, right) at the start of a ``knot`` trial, as the scenario lays them."""
+    start = BOW_START if knot == "bowknot" else START
+    return start["left"], start["right"]
+
+
 @dataclass(frozen=True)
 class BowSteps:
     """Control steps (of 0.2 s) of the bowknot's segments; a hold (``*_hold``) may be 0 (left
@@ -402,13 +423,16 @@ class BowSteps:
     initial_hold: int = 2
     left_close: int = 1
     left_hold: int = 1
-    right_close: int = 1
-    right_hold: int = 2
-    # both withdraw at once over 12 steps: one after the other, the second hand's grasp slipped as
-    # it withdrew (the first hand's pull on the rope), and over 8 steps a grasp slipped too
-    # (development seed 20000, docs/motions.md, "The bowknot")
+    right_level: int = 6
+    right_around: int = 4
+    right_behind: int = 3
+    right_centre: int = 2
+    right_close: int = 2
+    # both withdraw at once: one after the other, the second hand's grasp slipped as it withdrew
+    # (the first hand's pull on the rope), and over 8 steps a grasp slipped too (development seed
+    # 20000, docs/motions.md, "The bowknot"); 20 steps changed nothing (session 13)
     withdraw: int = 12
-    apart: int = 4
+    apart: int = 6
     final_hold: int = 2
 
     def __post_init__(self) -> None:
@@ -417,40 +441,117 @@ class BowSteps:
 
 #: the shipped step counts of the bowknot
 BOW_STEPS = BowSteps()
-#: action 3 of the bowknot: both hands tip their fingers straight down in place (no rise: with the
-#: overhand's 2 cm, or more, a hand's grasp slipped as the other's turn came off), so each turn
-#: slides off its fingertips over the bight the hand holds; then they draw apart this much each
-#: (outward), which pulls the two bights apart and tightens the bow before anything lets go
-BOW_WITHDRAW_RISE_M = 0.0
-BOW_APART_M = 0.06
-BOW_APART_DROP_M = 0.0
+#: action 2 of the bowknot: the right levels its fingers and turns them this far from forward
+#: toward the left hand (yaw), so it can reach in beside the level left hand (docs/motions.md,
+#: "The bowknot's proximity grasp": fingers forward, yaw 0-20 deg, the right's turn fell off as
+#: the hand moved back behind the strand; pointing inward the right stays 3.6-19 cm clear of the
+#: left arm)
+BOW_GRAB_YAW_RAD = math.radians(90.0)
+#: the right opens this far for the grasp: at OPEN_M (34 mm) its own turn came into the gap
+BOW_GRAB_OPEN_M = 0.020
+#: it goes for the left tail's link nearest this height (on its way from the left turn down to the
+#: box's top); at 0.90 m 7 of 10 development seeds bowed, at 0.92 m 9 of 10
+BOW_GRAB_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.22
+#: the left tail's links from the left end (link 0) are looked for in this index range, beside the
+#: box (y in BOW_TAIL_Y_M) and above its top (z > BOW_TAIL_MIN_Z_M): the stretch from the left
+#: turn over the box
+BOW_TAIL_LINKS = (2, 45)
+BOW_TAIL_Y_M = (-0.01, 0.12)
+BOW_TAIL_MIN_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.11
+#: the right comes from this far further back along its approach, so its fingers do not sweep
+#: through the strand
+BOW_AROUND_BACK_M = 0.05
+#: action 3 of the bowknot: both hands tip their fingers straight down (WITHDRAW_PITCH_RAD) in
+#: place, so each turn slides off its fingertips over the strand the hand holds, the right moving
+#: this much outward meanwhile: without it the safety hold-back (the grippers' envelopes within 3
+#: cm) dropped the rest of the withdrawal at about -67 deg and the draw-apart never ran (7 of 10
+#: bows with it, against 4 of 6; docs/motions.md). Then they draw apart (the left this much
+#: outward, the right out to this y), which tightens the bow before anything lets go
+BOW_RIGHT_WITHDRAW_DY_M = -0.05
+BOW_LEFT_APART_M = 0.06
+BOW_RIGHT_APART_Y_M = -0.20
+#: the left tail's link nearest BOW_GRAB_Z_M in the nominal state (TrialSpec(randomise=False): the
+#: expert's log of `scripts/expert_dev.py --nominal --knot bowknot`, session 14: link 23 at (0.438,
+#: 0.108, 0.914)): where the hand-crafted
+#: programme goes for it (the expert reads it from the state)
+NOMINAL_BOW_STRAND_M = (0.438, 0.108, 0.914)
 
 
-def bowknot_segments(
-    steps: BowSteps | None = None, withdraw: tuple[bool, bool] = (True, True)
-) -> list[Segment]:
-    """The bowknot from the crossed-bights start (scenario ``bow_crossed_bights``): each hand has a
-    turn on its fingers and the other tail's bight laid along its finger gap. Action 1, the left
-    closes on its bight; action 2, the right closes on its bight; action 3, both withdraw from their
-    turns together (fingers straight down), so each turn slides over the bight that hand holds (the
-    Ian knot's two loops, each pulled through the other's), then they draw apart.
+def bow_grab_pregrasp(strand: np.ndarray) -> HandPose:
+    """The right TCP's pose, fingers level and turned BOW_GRAB_YAW_RAD toward the left hand, its
+    fingertip HANGING_BACK_M behind a point of the strand along that approach."""
+    at = HandPose(tuple(float(v) for v in strand), 0.0, BOW_GRAB_YAW_RAD)  # type: ignore[arg-type]
+    return at.moved(*(-at.approach() * (TIP_FROM_TCP_M + HANGING_BACK_M)))
 
-    ``withdraw`` (left, right) is for the negative controls: a hand that does not withdraw keeps
-    its turn on its fingers, so its bight is never passed through it."""
+
+def bowknot_start_segments(steps: BowSteps | None = None) -> list[Segment]:
+    """Action 1, the left closes on the bight laid along its finger gap (the right tail's); action 2
+    begins: the right levels its fingers, turned toward the left hand, opened for the grasp."""
     st = steps or BOW_STEPS
-    left, right = START["left"], START["right"]
-    down = {"pitch_rad": WITHDRAW_PITCH_RAD}
-    out_l = left.moved(dz=BOW_WITHDRAW_RISE_M, **down) if withdraw[0] else left
-    out_r = right.moved(dz=BOW_WITHDRAW_RISE_M, **down) if withdraw[1] else right
-    apart_l = out_l.moved(dy=BOW_APART_M, dz=-BOW_APART_DROP_M)
-    apart_r = out_r.moved(dy=-BOW_APART_M, dz=-BOW_APART_DROP_M)
+    left, right = start_poses("bowknot")
+    level = right.moved(pitch_rad=0.0, yaw_rad=BOW_GRAB_YAW_RAD)
     return [
         Segment("initial", left, right, HOOK_M, HOOK_M, st.initial_hold, "hold"),
         Segment("action1", left, right, CLOSED_M, HOOK_M, st.left_close, "left_close"),
         Segment("action1", left, right, CLOSED_M, HOOK_M, st.left_hold, "left_hold"),
-        Segment("action2", left, right, CLOSED_M, CLOSED_M, st.right_close, "right_close"),
-        Segment("action2", left, right, CLOSED_M, CLOSED_M, st.right_hold, "right_hold"),
+        Segment("action2", left, level, CLOSED_M, BOW_GRAB_OPEN_M, st.right_level, "right_level"),
+    ]
+
+
+def bow_approach_segments(left: HandPose, strand: np.ndarray, steps: BowSteps | None = None) -> list[Segment]:
+    """Action 2: the right goes behind the left tail's ``strand`` point (from BOW_AROUND_BACK_M
+    further back) to :func:`bow_grab_pregrasp`."""
+    st = steps or BOW_STEPS
+    pre = bow_grab_pregrasp(strand)
+    back = pre.moved(*(-pre.approach() * BOW_AROUND_BACK_M))
+    return [
+        Segment("action2", left, back, CLOSED_M, BOW_GRAB_OPEN_M, st.right_around, "right_around"),
+        Segment("action2", left, pre, CLOSED_M, BOW_GRAB_OPEN_M, st.right_behind, "right_behind"),
+    ]
+
+
+def bow_withdraw_segments(
+    left: HandPose, right: HandPose, steps: BowSteps | None = None, withdraw: tuple[bool, bool] = (True, True)
+) -> list[Segment]:
+    """Action 3: both tip their fingers straight down together (the right moving outward), so each
+    turn slides over the strand that hand holds (the Ian knot's two loops, each pulled through the
+    other's), then they draw apart and hold.
+
+    ``withdraw`` (left, right) is for the negative controls: a hand that does not withdraw keeps
+    its pitch (and its turn on its fingers), so nothing is passed through that turn."""
+    st = steps or BOW_STEPS
+    down = {"pitch_rad": WITHDRAW_PITCH_RAD}
+    out_l = left.moved(**down) if withdraw[0] else left
+    out_r = right.moved(dy=BOW_RIGHT_WITHDRAW_DY_M, **(down if withdraw[1] else {}))
+    apart_l = out_l.moved(dy=BOW_LEFT_APART_M)
+    apart_r = out_r.moved(dy=BOW_RIGHT_APART_Y_M - out_r.pos[1])
+    return [
         Segment("action3", out_l, out_r, CLOSED_M, CLOSED_M, st.withdraw, "withdraw"),
         Segment("action3", apart_l, apart_r, CLOSED_M, CLOSED_M, st.apart, "apart"),
         Segment("action3", apart_l, apart_r, CLOSED_M, CLOSED_M, st.final_hold, "hold"),
     ]
+
+
+def bowknot_segments(
+    strand: tuple[float, float, float] = NOMINAL_BOW_STRAND_M,
+    steps: BowSteps | None = None,
+    withdraw: tuple[bool, bool] = (True, True),
+) -> list[Segment]:
+    """The whole bowknot as fixed segments (the hand-crafted programme; the expert builds the same
+    moves from the state, creeping on the proximity sensor where this advances a fixed
+    HANGING_BACK_M): :func:`bowknot_start_segments`, the right's approach to the left tail at
+    ``strand`` and its close, :func:`bow_withdraw_segments`."""
+    st = steps or BOW_STEPS
+    segs = bowknot_start_segments(st)
+    left = segs[-1].left
+    approach = bow_approach_segments(left, np.asarray(strand, dtype=float), st)
+    segs += approach
+    segs += right_close_segments(
+        left,
+        approach[-1].right,
+        HANGING_BACK_M,
+        open_m=BOW_GRAB_OPEN_M,
+        centre_steps=st.right_centre,
+        close_steps=st.right_close,
+    )
+    return segs + bow_withdraw_segments(left, segs[-1].right, st, withdraw)

@@ -95,20 +95,25 @@ class SceneGeometry:
     # the left turn of the overhand wound the other way round the fingers (mirrored in the gripper's
     # up axis): with it the turn slid over the handed-over end is a trefoil, without it an unknot
     overhand_left_turn_mirrored: bool = True
-    # the bowknot's crossed bights (session 11; docs/motions.md, "The bowknot"): each hand has a
-    # turn at its finger base (the left's wound as the overhand's, the right's the other way), and
-    # each tail is laid over to the other hand as a bight along its finger gap, the apex this far
-    # from the palm face (short of the turn: the withdrawal slides the turn over the bight), the legs
-    # this far apart along the gripper's up axis; the left tail's arch runs below the right's (the
-    # paper's "crossing the left and right ropes"): the other way round, sliding both turns over the
-    # bights leaves an unknotted piece at the left bight's apex (geometry, docs/motions.md); each tail
-    # hangs this long below the other hand's fingertips. False: the sessions 1-10 bow start, both
-    # tails hanging from their own turns.
-    bow_crossed_bights: bool = True
+    # the bowknot's start (session 14; docs/motions.md "The bowknot's proximity grasp"): the left
+    # hand level (``bow_left_pitch_rad``: the right can then reach in beside it; with the left at
+    # the hook pitch every level pose of the right near the centre overlapped the left wrist), a
+    # turn at each hand's finger base (the right's wound as the left's: the other way round, no
+    # bows), the right tail arched ``bow_arch_m`` above the hands' midpoint over to the left hand
+    # and laid as a bight along its finger gap, the apex ``bow_bight_depth_m`` from the palm face
+    # (short of the turn: the withdrawal slides the turn over the bight), the legs
+    # ``bow_bight_legs_m`` apart along the gripper's up axis, hanging ``bow_tail_m`` below the
+    # fingertips; the left tail laid ``bow_left_tail_m`` from the left turn over the box's top
+    # (the strand the right grasps in action 2, guided by its proximity sensor), down the box's
+    # outer side and along the table. An 18 cm arch, not 10: 4 of 6 bows against 2 of 7
+    # (development seeds, docs/motions.md). False: the sessions 1-10 bow start, both tails
+    # hanging from their own turns.
+    bow_grasp_start: bool = True
+    bow_left_pitch_rad: float = 0.0
+    bow_left_tail_m: float = 0.60
+    bow_arch_m: float = 0.18
     bow_bight_depth_m: float = 0.022
     bow_bight_legs_m: float = 0.008
-    bow_arch_low_m: float = 0.05
-    bow_arch_high_m: float = 0.10
     bow_tail_m: float = 0.60
     # the twist: the hanging ends swing forward by this angle from vertical (rad)
     twist_rad: float = math.radians(25.0)
@@ -228,15 +233,21 @@ def rope_params(spec: TrialSpec, variation: Variation) -> RopeParams:
 
 
 @functools.lru_cache(maxsize=8)
-def initial_posture(geometry: SceneGeometry) -> np.ndarray:
-    """The robot's 14 joints at the start: TCPs at the work pose, fingers pitched up as hooks."""
-    c, s_ = math.cos(geometry.hook_pitch_rad), math.sin(geometry.hook_pitch_rad)
-    approach = (c, 0.0, s_)
+def initial_posture(geometry: SceneGeometry, knot: str = "overhand") -> np.ndarray:
+    """The robot's 14 joints at the start of a ``knot`` trial: TCPs at the work pose, fingers
+    pitched up as hooks (the bowknot's left hand at ``bow_left_pitch_rad``, level)."""
     z = geometry.table_top_z_m + geometry.initial_tcp_height_m
     lx, ly, _ = rb.WORK_POSE.left_tcp_m
     rx, ry, _ = rb.WORK_POSE.right_tcp_m
-    left = rb.grasp_pose((lx, ly, z), approach, rb.WORK_POSE.left_finger_axis)
-    right = rb.grasp_pose((rx, ry, z), approach, rb.WORK_POSE.right_finger_axis)
+    left_pitch = geometry.hook_pitch_rad
+    if knot == "bowknot" and geometry.bow_grasp_start:
+        left_pitch = geometry.bow_left_pitch_rad
+
+    def approach(pitch_rad: float) -> tuple[float, float, float]:
+        return (math.cos(pitch_rad), 0.0, math.sin(pitch_rad))
+
+    left = rb.grasp_pose((lx, ly, z), approach(left_pitch), rb.WORK_POSE.left_finger_axis)
+    right = rb.grasp_pose((rx, ry, z), approach(geometry.hook_pitch_rad), rb.WORK_POSE.right_finger_axis)
     sol = rb.solve_posture(
         left,
         right,
@@ -245,7 +256,9 @@ def initial_posture(geometry: SceneGeometry) -> np.ndarray:
         right_opening_m=geometry.initial_opening_m,
     )
     if not sol.success:
-        raise ValueError("the initial hook posture is out of reach; check SceneGeometry.hook_pitch_rad")
+        raise ValueError(
+            f"the initial {knot} posture is out of reach; check SceneGeometry.hook_pitch_rad and bow_left_pitch_rad"
+        )
     q = sol.q.copy()
     q.setflags(write=False)
     return q
@@ -407,9 +420,9 @@ def initial_rope(
     ``length_m`` or ``links`` in the spec's rope_params keeps the handed-over end where it is and
     shortens or lengthens the left tail instead.
     """
-    if spec.knot == "bowknot" and geometry.bow_crossed_bights:
+    if spec.knot == "bowknot" and geometry.bow_grasp_start:
         fixed = "length_m" in spec.rope_params or "links" in spec.rope_params
-        return _bow_crossed_bights(variation, geometry, params, q, int(params.links) if fixed else None)
+        return _bow_grasp_start(variation, geometry, params, q, int(params.links) if fixed else None)
     if spec.knot != "overhand":
         return params, initial_rope_polyline(spec, variation, geometry, params, q)
     g = geometry
@@ -494,45 +507,61 @@ def _bight_along_gap(
     ]
 
 
-def _bow_crossed_bights(
+def _bow_grasp_start(
     variation: Variation, g: SceneGeometry, params: RopeParams, q: np.ndarray, links: int | None = None
 ) -> tuple[RopeParams, np.ndarray]:
-    """The bowknot's start (``SceneGeometry.bow_crossed_bights``): from the left end, its bight
-    along the right finger gap, the low arch over to the left hand, the left turn, down and under
-    the box, up to the right turn, the high arch over to the left hand, the right tail's bight along
-    the left finger gap, hanging to the right end. The seed's hang shift lengthens one tail and
-    shortens the other; the rope is as long as that path (its links follow), or, with ``links``
-    (a ``length_m`` or ``links`` in the spec's rope_params), both tails change to fit that rope."""
+    """The bowknot's start (``SceneGeometry.bow_grasp_start``), from the left end: along the table
+    to the box's outer (-y) side, up it, over its top, up to the left turn (``bow_left_tail_m``
+    from the turn in all), the left turn, down and under the box, up to the right turn, the arch
+    over to the left hand, the right tail's bight along the left finger gap, hanging to the right
+    end. The seed's hang shift lengthens the left tail (the piece on the table) and shortens the
+    right one; the rope is as long as that path (its links follow), or, with ``links`` (a
+    ``length_m`` or ``links`` in the spec's rope_params), both tails change to fit that rope."""
     r = params.radius_m
     left_turn = _wrap("left", q, g.hook_base_m, g.hook_advance_m, g.wrap_turns, g.initial_opening_m, r, True)
     right_turn = _wrap(
-        "right", q, g.hook_base_m, g.hook_advance_m, g.wrap_turns, g.initial_opening_m, r, False
+        "right", q, g.hook_base_m, g.hook_advance_m, g.wrap_turns, g.initial_opening_m, r, True
     )
     box_left, box_right, floor_z = _under_the_box(variation, g, r)
-    shift = float(np.clip(variation.hang_shift_m, -0.5 * g.bow_tail_m, 0.5 * g.bow_tail_m))
+    bx = g.box_centre_xy_m[0] + variation.box_offset_xy_m[0]
+    by = g.box_centre_xy_m[1] + variation.box_offset_xy_m[1]
+    hy, hz = g.box_half_extents_m[1], g.box_half_extents_m[2]
+    top = g.table_top_z_m + 2 * hz + r + 0.002
+    # over the box's top from its +y edge to its -y edge, then down its outer side to the table
+    edges = [
+        np.array([bx, by + hy + r, top]),
+        np.array([bx, by - hy - r, top]),
+        np.array([bx, by - hy - 2 * r, floor_z]),
+    ]
+    over_the_box = polyline_length_m(np.array([left_turn[-1], *edges]))
+    shift = float(np.clip(variation.hang_shift_m, -0.1, 0.1))
     mid = 0.5 * (_finger_frame("left", q)[0] + _finger_frame("right", q)[0])
-    low, high = mid + np.array([0.0, 0.0, g.bow_arch_low_m]), mid + np.array([0.0, 0.0, g.bow_arch_high_m])
+    high = mid + np.array([0.0, 0.0, g.bow_arch_m])
 
-    def path(tail_m: float) -> np.ndarray:
-        left_bight = _bight_along_gap("right", q, g, max(0.02, tail_m + shift), floor_z)  # the left end's
-        right_bight = _bight_along_gap("left", q, g, max(0.02, tail_m - shift), floor_z)
-        pts = [*left_bight[::-1], low, *left_turn[::-1], box_left, box_right, *right_turn, high, *right_bight]
+    def path(left_tail_m: float, right_tail_m: float) -> np.ndarray:
+        on_table = max(0.05, left_tail_m - over_the_box)
+        tail = [left_turn[-1], *edges, edges[-1] + np.array([on_table, 0.0, 0.0])]
+        right_bight = _bight_along_gap("left", q, g, max(0.02, right_tail_m), floor_z)
+        pts = [*tail[::-1], *left_turn[::-1], box_left, box_right, *right_turn, high, *right_bight]
         return _dense(pts, step_m=0.004)
 
     spacing = params.spacing_m
-    dense = path(g.bow_tail_m)
+    left_tail, right_tail = g.bow_left_tail_m + shift, g.bow_tail_m - shift
+    dense = path(left_tail, right_tail)
     if links is not None:
         # both tails longer or shorter by half the difference; 20 mm chords cut corners, so a
         # little more until the chain fits
-        tail = g.bow_tail_m + 0.5 * (links * spacing - polyline_length_m(dense))
-        for extra in np.arange(0.0, 0.5, 0.01):
+        extra = 0.5 * (links * spacing - polyline_length_m(dense))
+        for more in np.arange(0.0, 0.5, 0.01):
             try:
-                joints = resample_chain(path(tail + extra), links, spacing)
+                joints = resample_chain(
+                    path(left_tail + extra + more, right_tail + extra + more), links, spacing
+                )
             except ValueError:
                 continue
             return replace(params, length_m=links * spacing, links=links), np.ascontiguousarray(joints)
         raise ValueError(f"rope_params: {links} links do not fit the bowknot's start")
-    # 20 mm chords cut the bights' hairpins and the turns' corners: take the most links that fit
+    # 20 mm chords cut the bight's hairpin and the turns' corners: take the most links that fit
     most = int(polyline_length_m(dense) / spacing)
     for n in range(most, most - 12, -1):
         try:
@@ -540,9 +569,7 @@ def _bow_crossed_bights(
         except ValueError:
             continue
         return replace(params, length_m=n * spacing, links=n), np.ascontiguousarray(joints)
-    raise ValueError(
-        "the bowknot's crossed-bights path is shorter than its rope; the scene geometry is inconsistent"
-    )
+    raise ValueError("the bowknot's start path is shorter than its rope; the scene geometry is inconsistent")
 
 
 def path_index(points: np.ndarray, target: np.ndarray) -> int:

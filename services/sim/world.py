@@ -112,7 +112,7 @@ class World:
         p.resetSimulation(physicsClientId=cid)
         physics.apply(cid, cfg.physics)
         self.dt_s = cfg.physics.time_step_s
-        q0 = initial_posture(cfg.scene).copy()
+        q0 = initial_posture(cfg.scene, spec.knot).copy()
         self.robot, self.index = load_robot(cid, self._urdf, q=q0)
         self._build_table_and_box()
         params: RopeParams = rope_params(spec, self.variation)
