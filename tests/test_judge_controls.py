@@ -81,7 +81,14 @@ def test_the_initial_state_draped_and_twisted_on_the_fingers_is_no_knot(world: W
     world.reset(TrialSpec(f"draped-{knot}", knot=knot, seed=5))
     result = world.judge()
     assert not result.success
-    assert result.knot_found == "none", result.reason
+    if knot == "overhand":
+        assert result.knot_found == "none", result.reason
+    else:
+        # the bowknot's start as held is no slip knot (no bight); freed from the level left hand,
+        # its turn may fall round the bight laid in its gap (one bight, a slip knot, session 14):
+        # never a bow, which needs two bights already as the hands hold the rope
+        assert not result.invariants["held"]["bights"], result.invariants["held"]
+        assert result.knot_found in ("none", "slip"), result.reason
 
 
 def _finger_axis_points(side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -458,6 +458,9 @@ BOW_GRAB_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.22
 BOW_TAIL_LINKS = (2, 45)
 BOW_TAIL_Y_M = (-0.01, 0.12)
 BOW_TAIL_MIN_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.11
+#: after a grasp of the wrong strand, the next try goes for the left tail this many links further
+#: toward the box (away from the left hand, below which the right tail hangs)
+BOW_WRONG_STRAND_SHIFT_LINKS = 0
 #: the right comes from this far further back along its approach, so its fingers do not sweep
 #: through the strand
 BOW_AROUND_BACK_M = 0.05
