@@ -1,21 +1,25 @@
-"""Count why overhand trials failed, from the judge's own readings in `knotlab eval --out` records.
+"""Count why knot trials failed, from the judge's own readings in `knotlab eval --out` records.
 
     .venv/bin/python scripts/failure_causes.py data/eval/s6_expert_p1_red-blue.json [more.json ...]
 
 The judge reads the rope three times (docs/judge.md): as the hands hold it, freed before the tug,
 after the tug. Each failed trial is put in the first class that fits:
 
-- never held: the rope did not read trefoil as the hands held it (no knot made, or lost before
-  the judge began);
-- lost freed: trefoil held, not freed (lost in the judge's release, or another knot made there);
-- lost in the tug: trefoil freed, not after the tug;
+- never held: the rope did not read trefoil (the bowknot: slipped from both ends, two bights) as
+  the hands held it (no knot made, or lost before the judge began);
+- lost freed: trefoil (two bights) held, not freed (lost in the judge's release, or another knot
+  made there);
+- lost in the tug: trefoil (two bights) freed, not after the tug;
 - end artifact / judge-made: the judge's own refusals (``knot_found``);
 - other: anything else (an error, an unreadable rope).
 
 Beside the classes, from the sim's events (records written since session 7 keep them): "action-2
 grasp missed", the trials (failed or not) in which the right hand let go of its rope in action 2
 and made no grasp after it, the paper's main failure ("-" where no record has such a grasp: no
-events recorded, or the shipped overhand, whose right keeps the rope it holds from the start).
+events recorded, or session 8's overhand, whose right keeps the rope it holds from the start; the
+bowknot's right holds nothing before action 2, so there a missed grasp is no grasp made in it);
+and for the bowknot "wrong strand", the trials in which the right's action-2 grasp took a link
+that is not the left tail's (``motions.BOW_TAIL_LINKS``): the right tail's bight, its own turn.
 
 Prints one Markdown row per file.
 """
@@ -39,6 +43,14 @@ def cause(record: dict) -> str:
     if found == "judge-made":
         return "judge-made"
     inv = judge.get("invariants") or {}
+    if (record.get("spec") or {}).get("knot") == "bowknot":
+        readings = [(inv.get(k) or {}).get("bights") for k in ("held", "before_tug", "after_tug")]
+        if record.get("error") or readings[0] is None:
+            return "other"
+        for name, bights in zip(("never held", "lost freed", "lost in the tug"), readings, strict=True):
+            if len(bights or []) < 2:
+                return name
+        return "other"
     held = (inv.get("held") or {}).get("knot")
     before = (inv.get("before_tug") or {}).get("knot")
     after = (inv.get("after_tug") or {}).get("knot")
@@ -73,10 +85,34 @@ def action2_grasp(record: dict) -> str | None:
             and e["step"] >= began[0]
         ]
 
-    if not right_grasps("released"):
+    bow = (record.get("spec") or {}).get("knot") == "bowknot"
+    if not bow and not right_grasps("released"):
         return None  # the right kept the rope it held from the start: no grasp in action 2
     made = right_grasps("made")
     return "made" if made else "missed"
+
+
+def wrong_strand(record: dict) -> bool | None:
+    """For a bowknot record with events: whether a grasp of the right in action 2 took a link that
+    is not the left tail's; None for other records."""
+    from knotlab.policy.motions import BOW_TAIL_LINKS
+
+    events = record.get("events")
+    if (record.get("spec") or {}).get("knot") != "bowknot" or not events:
+        return None
+    began = [e["step"] for e in events if e["kind"] == "phase" and e["name"] == "action2"]
+    return (
+        any(
+            e["kind"] == "grasp"
+            and e["name"] == "made"
+            and e["detail"].get("side") == "right"
+            and e["step"] >= began[0]
+            and e["detail"].get("link", 0) >= BOW_TAIL_LINKS[1]
+            for e in events
+        )
+        if began
+        else None
+    )
 
 
 def main() -> None:
@@ -92,15 +128,17 @@ def main() -> None:
         if not isinstance(records, list):
             raise SystemExit(f"{path}: expected a JSON list of trial records (knotlab eval --out)")
         loaded.append((path, records))
-    print("| records | knotted | " + " | ".join(CLASSES) + " | action-2 grasp missed |")
-    print("| --- | --- | " + " | ".join("---" for _ in CLASSES) + " | --- |")
+    print("| records | knotted | " + " | ".join(CLASSES) + " | action-2 grasp missed | wrong strand |")
+    print("| --- | --- | " + " | ".join("---" for _ in CLASSES) + " | --- | --- |")
     for path, records in loaded:
         wins = sum(bool(r.get("success")) for r in records)
         counts = Counter(cause(r) for r in records if not r.get("success"))
         cells = " | ".join(str(counts.get(c, 0)) for c in CLASSES)
         grasps = [action2_grasp(r) for r in records]
         missed = "-" if all(g is None for g in grasps) else str(grasps.count("missed"))
-        print(f"| {path.name} | {wins}/{len(records)} | {cells} | {missed} |")
+        wrong = [wrong_strand(r) for r in records]
+        wrong_cell = "-" if all(w is None for w in wrong) else str(sum(bool(w) for w in wrong))
+        print(f"| {path.name} | {wins}/{len(records)} | {cells} | {missed} | {wrong_cell} |")
 
 
 if __name__ == "__main__":

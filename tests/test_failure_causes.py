@@ -46,6 +46,38 @@ def test_the_action_2_grasp_is_read_from_the_right_hands_events():
     assert fc.action2_grasp(_record(events=None)) is None
 
 
+def _bow_record(held: int, before: int, after: int, right_links: list[int]) -> dict:
+    inv = {
+        k: {"knot": "unknot", "bights": [[10 * i, 10 * i + 5] for i in range(n)]}
+        for k, n in (("held", held), ("before_tug", before), ("after_tug", after))
+    }
+    events = [*PHASES] + [
+        {"step": 20 + i, "kind": "grasp", "name": "made", "detail": {"side": "right", "link": link}}
+        for i, link in enumerate(right_links)
+    ]
+    return {
+        "seed": 1,
+        "success": False,
+        "spec": {"knot": "bowknot"},
+        "judge": {"knot_found": "slip", "invariants": inv},
+        "events": events,
+    }
+
+
+def test_a_bow_fails_by_its_bights_and_its_grasp_counts_as_the_left_tails():
+    # a bow needs two bights at each of the judge's readings; the right holds nothing before
+    # action 2, so no grasp made in it is a miss, and one on a link past the left tail is the
+    # wrong strand
+    assert fc.cause(_bow_record(1, 1, 1, [24])) == "never held"
+    assert fc.cause(_bow_record(2, 1, 1, [24])) == "lost freed"
+    assert fc.cause(_bow_record(2, 2, 0, [24])) == "lost in the tug"
+    assert fc.action2_grasp(_bow_record(1, 1, 1, [24])) == "made"
+    assert fc.action2_grasp(_bow_record(1, 1, 1, [])) == "missed"
+    assert fc.wrong_strand(_bow_record(1, 1, 1, [95, 24])) is True
+    assert fc.wrong_strand(_bow_record(1, 1, 1, [24])) is False
+    assert fc.wrong_strand(_record(events=PHASES)) is None  # an overhand: not counted
+
+
 def test_the_script_prints_a_row_per_file_and_refuses_a_bad_file(tmp_path):
     good = tmp_path / "cell.json"
     good.write_text(json.dumps([_record(held="unknot", events=[*PHASES, _grasp(11, "released", "right")])]))
@@ -57,7 +89,7 @@ def test_the_script_prints_a_row_per_file_and_refuses_a_bad_file(tmp_path):
         text=True,
     )
     assert out.returncode == 0, out.stderr
-    assert "| cell.json | 0/1 | 1 | 0 | 0 | 0 | 0 | 0 | 1 |" in out.stdout
+    assert "| cell.json | 0/1 | 1 | 0 | 0 | 0 | 0 | 0 | 1 | - |" in out.stdout
     out = subprocess.run(
         [sys.executable, str(REPO / "scripts" / "failure_causes.py"), str(bad)],
         capture_output=True,
