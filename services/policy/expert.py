@@ -268,8 +268,6 @@ class ExpertPolicy(Policy):
             return []
         self.log.append(f"right holds link {held}: not its strand, again")
         self.right_retries += 1
-        if held >= 0 and self.spec is not None and self.spec.knot == "bowknot":
-            self.hanging_link = max(mo.BOW_TAIL_LINKS[0], self.hanging_link - mo.BOW_WRONG_STRAND_SHIFT_LINKS)
         left, right = self.player.left, self.player.right
         opening = mo.BOW_GRAB_OPEN_M if self.spec is not None and self.spec.knot == "bowknot" else mo.OPEN_M
         back = right.moved(*(-right.approach() * (mo.CENTRE_ADVANCE_M + mo.HANGING_BACK_M)))

@@ -431,7 +431,6 @@ class BowSteps:
     # both withdraw at once: one after the other, the second hand's grasp slipped as it withdrew
     # (the first hand's pull on the rope), and over 8 steps a grasp slipped too (development seed
     # 20000, docs/motions.md, "The bowknot"); 20 steps changed nothing (session 13)
-    right_back: int = 3
     withdraw: int = 12
     apart: int = 6
     final_hold: int = 2
@@ -459,9 +458,6 @@ BOW_GRAB_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.22
 BOW_TAIL_LINKS = (2, 45)
 BOW_TAIL_Y_M = (-0.01, 0.12)
 BOW_TAIL_MIN_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.11
-#: after a grasp of the wrong strand, the next try goes for the left tail this many links further
-#: toward the box (away from the left hand, below which the right tail hangs)
-BOW_WRONG_STRAND_SHIFT_LINKS = 0
 #: the right comes from this far further back along its approach, so its fingers do not sweep
 #: through the strand
 BOW_AROUND_BACK_M = 0.05
@@ -472,9 +468,6 @@ BOW_AROUND_BACK_M = 0.05
 #: bows with it, against 4 of 6; docs/motions.md). Then they draw apart (the left this much
 #: outward, the right out to this y), which tightens the bow before anything lets go
 BOW_RIGHT_WITHDRAW_DY_M = -0.05
-#: before it withdraws, the right draws the strand it holds this far back along its approach (away
-#: from the left hand): 0, no such move
-BOW_RIGHT_BACK_M = 0.0
 BOW_LEFT_APART_M = 0.06
 BOW_RIGHT_APART_Y_M = -0.20
 #: the left tail's link nearest BOW_GRAB_Z_M in the nominal state (TrialSpec(randomise=False): the
@@ -527,16 +520,12 @@ def bow_withdraw_segments(
     ``withdraw`` (left, right) is for the negative controls: a hand that does not withdraw keeps
     its pitch (and its turn on its fingers), so nothing is passed through that turn."""
     st = steps or BOW_STEPS
-    back: list[Segment] = []
-    if BOW_RIGHT_BACK_M > 0.0:
-        right = right.moved(*(-right.approach() * BOW_RIGHT_BACK_M))
-        back = [Segment("action3", left, right, CLOSED_M, CLOSED_M, st.right_back, "right_back")]
     down = {"pitch_rad": WITHDRAW_PITCH_RAD}
     out_l = left.moved(**down) if withdraw[0] else left
     out_r = right.moved(dy=BOW_RIGHT_WITHDRAW_DY_M, **(down if withdraw[1] else {}))
     apart_l = out_l.moved(dy=BOW_LEFT_APART_M)
     apart_r = out_r.moved(dy=BOW_RIGHT_APART_Y_M - out_r.pos[1])
-    return back + [
+    return [
         Segment("action3", out_l, out_r, CLOSED_M, CLOSED_M, st.withdraw, "withdraw"),
         Segment("action3", apart_l, apart_r, CLOSED_M, CLOSED_M, st.apart, "apart"),
         Segment("action3", apart_l, apart_r, CLOSED_M, CLOSED_M, st.final_hold, "hold"),
