@@ -10,7 +10,8 @@ BOW_GRAB_Z_M, BOW_GRAB_OPEN_M, BOW_RIGHT_APART_Y_M, ...) in every worker before 
 shipped expert plays the trial and the world's judge decides. One JSON line per trial (appended, so
 a run resumes and variants pile up in one file): the settings, the verdict, the bights as the hands
 held the rope and after the tug, the right's grasps from the sim's events, the expert's log.
-``--summary`` prints bows per setting. A development tool: seeds below 20000 are refused (100-119
+``--scene NAME=VALUE`` replaces a number of the world's ``SceneGeometry`` (bow_arch_m,
+bow_left_tail_m, ...) the same way. ``--summary`` prints bows per setting. A development tool: seeds below 20000 are refused (100-119
 and 1000-1019 are evaluation seeds), and what it finds is written into docs/motions.md.
 """
 
@@ -22,6 +23,7 @@ import multiprocessing as mp
 import sys
 import time
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 
@@ -51,20 +53,45 @@ def _settings(pairs: list[str]) -> dict[str, float]:
     return out
 
 
-def _init(settings: dict[str, float]) -> None:
+def _scene(pairs: list[str]) -> dict[str, float]:
+    from knotlab.sim.scenario import SceneGeometry
+
+    out: dict[str, float] = {}
+    base = SceneGeometry()
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if (
+            not sep
+            or not isinstance(getattr(base, name, None), int | float)
+            or isinstance(getattr(base, name), bool)
+        ):
+            raise SystemExit(
+                f"bow_variants: --scene {pair!r}: expected NAME=NUMBER with NAME a number of SceneGeometry"
+            )
+        out[name] = type(getattr(base, name))(float(value))
+    return out
+
+
+_SCENE: dict[str, float] = {}
+
+
+def _init(settings: dict[str, float], scene: dict[str, float]) -> None:
     from knotlab.policy import motions as mo
 
     for name, value in settings.items():
         setattr(mo, name, value)
+    _SCENE.update(scene)
 
 
 def _trial(seed: int) -> dict:
     from knotlab.inproc import run_trial
     from knotlab.messages import TrialSpec
     from knotlab.policy.expert import ExpertPolicy
-    from knotlab.sim.world import World
+    from knotlab.sim.scenario import SceneGeometry
+    from knotlab.sim.world import World, WorldConfig
 
-    world, policy, events = World(), ExpertPolicy(), []
+    world = World(WorldConfig(scene=replace(SceneGeometry(), **_SCENE)))
+    policy, events = ExpertPolicy(), []
     t0 = time.perf_counter()
     try:
         res = run_trial(world, policy, TrialSpec(f"bow-var-{seed}", knot="bowknot", seed=seed), events=events)
@@ -104,6 +131,9 @@ def main(argv: list[str]) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=_seeds, help="e.g. 20020-20039 (development seeds only)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a motions constant")
+    ap.add_argument(
+        "--scene", action="append", default=[], metavar="NAME=VALUE", help="a SceneGeometry number"
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("data/search/bow.jsonl"))
     ap.add_argument("--summary", type=Path, help="print bows per setting of this file and stop")
@@ -113,10 +143,12 @@ def main(argv: list[str]) -> None:
         return
     if not a.seeds:
         ap.error("--seeds is required")
-    settings = _settings(a.set)
+    settings = {**_settings(a.set), **{f"scene.{k}": v for k, v in _scene(a.scene).items()}}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     bows = 0
-    with mp.get_context("spawn").Pool(a.workers, _init, (settings,)) as pool, a.out.open("a") as f:
+    motions = {k: v for k, v in settings.items() if not k.startswith("scene.")}
+    scene = {k[len("scene.") :]: v for k, v in settings.items() if k.startswith("scene.")}
+    with mp.get_context("spawn").Pool(a.workers, _init, (motions, scene)) as pool, a.out.open("a") as f:
         for i, row in enumerate(pool.imap(_trial, a.seeds), 1):
             row["settings"] = settings
             f.write(json.dumps(row) + "\n")

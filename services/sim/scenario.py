@@ -106,12 +106,16 @@ class SceneGeometry:
     # fingertips; the left tail laid ``bow_left_tail_m`` from the left turn over the box's top
     # (the strand the right grasps in action 2, guided by its proximity sensor), down the box's
     # outer side and along the table. An 18 cm arch, not 10: 4 of 6 bows against 2 of 7
-    # (development seeds, docs/motions.md). False: the sessions 1-10 bow start, both tails
-    # hanging from their own turns.
+    # (development seeds, docs/motions.md). The arch's top ``bow_arch_forward_m`` forward (+x) of
+    # the hands' midpoint: laid above it, the arch sagged and its leg rising to the left's
+    # fingertips hung within a centimetre of the left tail, where the right's grasp took both (4
+    # of 18 development seeds lost their bow so; 6 cm forward, none of those 4). False: the
+    # sessions 1-10 bow start, both tails hanging from their own turns.
     bow_grasp_start: bool = True
     bow_left_pitch_rad: float = 0.0
     bow_left_tail_m: float = 0.60
     bow_arch_m: float = 0.18
+    bow_arch_forward_m: float = 0.06
     bow_bight_depth_m: float = 0.022
     bow_bight_legs_m: float = 0.008
     bow_tail_m: float = 0.60
@@ -536,7 +540,7 @@ def _bow_grasp_start(
     over_the_box = polyline_length_m(np.array([left_turn[-1], *edges]))
     shift = float(np.clip(variation.hang_shift_m, -0.1, 0.1))
     mid = 0.5 * (_finger_frame("left", q)[0] + _finger_frame("right", q)[0])
-    high = mid + np.array([0.0, 0.0, g.bow_arch_m])
+    high = mid + np.array([g.bow_arch_forward_m, 0.0, g.bow_arch_m])
 
     def path(left_tail_m: float, right_tail_m: float) -> np.ndarray:
         on_table = max(0.05, left_tail_m - over_the_box)
