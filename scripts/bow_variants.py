@@ -11,7 +11,7 @@ shipped expert plays the trial and the world's judge decides. One JSON line per 
 a run resumes and variants pile up in one file): the settings, the verdict, the bights as the hands
 held the rope and after the tug, the right's grasps from the sim's events, the expert's log.
 ``--scene NAME=VALUE`` replaces a number of the world's ``SceneGeometry`` (bow_arch_m,
-bow_left_tail_m, ...) the same way. ``--summary`` prints bows per setting. A development tool: seeds below 20000 are refused (100-119
+bow_left_tail_m, ...) the same way. ``--summary`` prints bows per setting and commit (each row keeps the commit that played it). A development tool: seeds below 20000 are refused (100-119
 and 1000-1019 are evaluation seeds), and what it finds is written into docs/motions.md.
 """
 
@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import subprocess
 import sys
 import time
 from collections import defaultdict
@@ -120,7 +121,7 @@ def summary(path: Path) -> None:
     rows: dict[str, list[dict]] = defaultdict(list)
     for line in path.read_text().splitlines():
         r = json.loads(line)
-        rows[json.dumps(r["settings"], sort_keys=True)].append(r)
+        rows[json.dumps({**r["settings"], "code": r.get("commit", "?")}, sort_keys=True)].append(r)
     print("| settings | bows | failed seeds (knot) |\n| --- | --- | --- |")
     for key, rs in rows.items():
         fails = ", ".join(f"{r['seed']} ({r['knot']})" for r in rs if not r["success"])
@@ -144,13 +145,18 @@ def main(argv: list[str]) -> None:
     if not a.seeds:
         ap.error("--seeds is required")
     settings = {**_settings(a.set), **{f"scene.{k}": v for k, v in _scene(a.scene).items()}}
+    # the rows say which code played them: "the shipped settings" change from commit to commit
+    here = Path(__file__).resolve().parent
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True
+    ).stdout.strip()
     a.out.parent.mkdir(parents=True, exist_ok=True)
     bows = 0
     motions = {k: v for k, v in settings.items() if not k.startswith("scene.")}
     scene = {k[len("scene.") :]: v for k, v in settings.items() if k.startswith("scene.")}
     with mp.get_context("spawn").Pool(a.workers, _init, (motions, scene)) as pool, a.out.open("a") as f:
         for i, row in enumerate(pool.imap(_trial, a.seeds), 1):
-            row["settings"] = settings
+            row["settings"], row["commit"] = settings, commit
             f.write(json.dumps(row) + "\n")
             f.flush()
             bows += row["success"]
@@ -158,7 +164,7 @@ def main(argv: list[str]) -> None:
                 f"[{i}/{len(a.seeds)}] seed {row['seed']}: {row['knot']} ({row['wall_s']} s) {row['log'][-1:]}",
                 flush=True,
             )
-    print(f"bows {bows} of {len(a.seeds)} with {settings or 'the shipped settings'}")
+    print(f"bows {bows} of {len(a.seeds)} with {settings or 'the shipped settings'} (code {commit})")
 
 
 if __name__ == "__main__":
