@@ -106,16 +106,17 @@ class SceneGeometry:
     # fingertips; the left tail laid ``bow_left_tail_m`` from the left turn over the box's top
     # (the strand the right grasps in action 2, guided by its proximity sensor), down the box's
     # outer side and along the table. An 18 cm arch, not 10: 4 of 6 bows against 2 of 7
-    # (development seeds, docs/motions.md). The arch's top ``bow_arch_forward_m`` forward (+x) of
-    # the hands' midpoint: laid above it, the arch sagged and its leg rising to the left's
-    # fingertips hung within a centimetre of the left tail, where the right's grasp took both (4
-    # of 18 development seeds lost their bow so; 6 cm forward, none of those 4). False: the
+    # (development seeds, docs/motions.md). ``bow_arch_forward_m``: the arch's top this far
+    # forward (+x) of the hands' midpoint. Laid above it, the arch sags and on some seeds its leg
+    # rising to the left's fingertips hangs within a centimetre of the left tail, where the
+    # right's grasp takes both; 6 cm forward saved those seeds but lost others (15 of 18 bows on
+    # development seeds 20020-20037 against 14 of 18: not adopted, docs/motions.md). False: the
     # sessions 1-10 bow start, both tails hanging from their own turns.
     bow_grasp_start: bool = True
     bow_left_pitch_rad: float = 0.0
     bow_left_tail_m: float = 0.60
     bow_arch_m: float = 0.18
-    bow_arch_forward_m: float = 0.06
+    bow_arch_forward_m: float = 0.0
     bow_bight_depth_m: float = 0.022
     bow_bight_legs_m: float = 0.008
     bow_tail_m: float = 0.60
