@@ -382,14 +382,16 @@ def test_expert_ties_the_bowknot(bow_runs):
 
 
 def test_the_bowknot_with_one_bight_not_passed_is_no_bow(world, bow_runs):
-    # the right keeps its turn on its fingers (it does not withdraw): only the left's bight passes
-    # through a turn, a slip knot with one bight at most, on a seed that bowed
+    # the left keeps its fingers level (it does not withdraw), so its turn stays on its fingers and
+    # the bight it holds is never passed through it: no bow, on a seed that bowed (session 14:
+    # no slip knot at all on 20000 and 20005). The right kept level instead still bowed: the
+    # draw-apart pulls its turn off its fingertips over the strand it holds
     seed = next((s for s, r, _ in bow_runs if r.success), None)
     if seed is None:
         pytest.xfail("no bow on the development seeds here, so the control shows nothing")
     result = run_trial(
         world,
-        ExpertPolicy(bow_withdraw=(True, False)),
+        ExpertPolicy(bow_withdraw=(False, True)),
         TrialSpec(f"bow-one-{seed}", knot="bowknot", seed=seed),
     )
     assert not result.success and result.knot_found != "bow", result.reason

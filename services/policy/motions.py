@@ -518,7 +518,9 @@ def bow_withdraw_segments(
     other's), then they draw apart and hold.
 
     ``withdraw`` (left, right) is for the negative controls: a hand that does not withdraw keeps
-    its pitch (and its turn on its fingers), so nothing is passed through that turn."""
+    its pitch. The left kept level keeps its turn on its fingers, so its bight is never passed
+    through it (no bow); the right kept level still loses its turn over its strand in the
+    draw-apart (measured, session 14), so it controls nothing."""
     st = steps or BOW_STEPS
     down = {"pitch_rad": WITHDRAW_PITCH_RAD}
     out_l = left.moved(**down) if withdraw[0] else left
