@@ -83,8 +83,6 @@ class ExpertPolicy(Policy):
         self.retries = 0
         self.right_retries = 0
         self.hanging_link = -1
-        self.bow_candidates: list[int] = []
-        self.right_turn_links: set[int] = set()
         self._obs: Observation | None = None
         if spec.knot == "overhand":
             segs = mo.overhand_knot_segments(
@@ -232,41 +230,9 @@ class ExpertPolicy(Policy):
         ]
         if not near:  # the tail is not where the start lays it: go for the nearest of its links anyway
             near = list(range(lo, min(hi, len(pts))))
-        self.bow_candidates = near
-        # the right's own turn: the links on its fingers now (they go where the hand goes)
-        tcp = self._right_tcp()
-        on = [i for i in range(len(pts)) if np.linalg.norm(pts[i] - tcp) < 0.04 and i >= hi]
-        self.right_turn_links = set(range(min(on) - 2, max(on) + 3)) if on else set()
         self.hanging_link = min(near, key=lambda i: abs(pts[i][2] - mo.BOW_GRAB_Z_M))
         self.log.append(f"left tail's link {self.hanging_link} at {np.round(pts[self.hanging_link], 3)}")
         return mo.bow_approach_segments(self.player.left, pts[self.hanging_link], self.bow_steps)
-
-    def _right_tcp(self) -> np.ndarray:
-        assert self._obs is not None
-        q = np.asarray(self._obs.joints, dtype=float)
-        return rb.fk("right", q[rb.arm_slice("right")], "tcp")[:3, 3]
-
-    def _other_strands(self) -> np.ndarray:
-        """The bowknot's rope links that are neither the left tail's nor on the right's own turn."""
-        pts = self._rope()
-        keep = [i for i in range(mo.BOW_TAIL_LINKS[1], len(pts)) if i not in self.right_turn_links]
-        return pts[keep]
-
-    def _second_strand(self) -> bool:
-        """Whether a second strand lies between the right's jaws (BOW_SECOND_STRAND_M; 0: never)."""
-        if mo.BOW_SECOND_STRAND_M <= 0.0:
-            return False
-        others = self._other_strands()
-        nearest = float(np.min(np.linalg.norm(others - self._right_tcp(), axis=1))) if len(others) else 1.0
-        if nearest < mo.BOW_SECOND_STRAND_M:
-            self.log.append(f"a second strand {nearest * 1000:.0f} mm from the right's TCP")
-            # the next try: the left tail's link farthest from every other strand
-            pts, others = self._rope(), self._other_strands()
-            self.hanging_link = max(
-                self.bow_candidates, key=lambda i: float(np.min(np.linalg.norm(others - pts[i], axis=1)))
-            )
-            return True
-        return False
 
     def _bow_aim(self) -> mo.HandPose:
         """Where the bowknot's creep starts from, re-read at every step: behind the left tail's link."""
@@ -288,7 +254,7 @@ class ExpertPolicy(Policy):
         strand below the knot is the only one there); the bowknot's, the left tail (not the right
         tail's bight the left holds, nor its own turn)."""
         if self.spec is not None and self.spec.knot == "bowknot":
-            return mo.BOW_TAIL_LINKS[0] - 2 <= held < mo.BOW_TAIL_LINKS[1] and not self._second_strand()
+            return mo.BOW_TAIL_LINKS[0] - 2 <= held < mo.BOW_TAIL_LINKS[1]
         return held >= 0
 
     def _check_right_grasp(self) -> list[mo.Segment]:
@@ -300,7 +266,7 @@ class ExpertPolicy(Policy):
         if self._right_holds_its_strand(held) or self.right_retries >= GRASP_RETRIES:
             self.log.append(f"right holds link {held} after {self.right_retries} retries")
             return []
-        self.log.append(f"right holds link {held}: nothing or not its strand alone, again")
+        self.log.append(f"right holds link {held}: not its strand, again")
         self.right_retries += 1
         left, right = self.player.left, self.player.right
         opening = mo.BOW_GRAB_OPEN_M if self.spec is not None and self.spec.knot == "bowknot" else mo.OPEN_M

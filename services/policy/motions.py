@@ -458,11 +458,6 @@ BOW_GRAB_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.22
 BOW_TAIL_LINKS = (2, 45)
 BOW_TAIL_Y_M = (-0.01, 0.12)
 BOW_TAIL_MIN_Z_M = rb.NOMINAL_TABLE_TOP_Z_M + 0.11
-#: the bowknot's grasp check (the expert): a rope link that is neither the left tail's nor on the
-#: right's own turn nearer than this to the right's TCP after its close counts as a second strand
-#: between its jaws, a wrong grasp, and the next try goes for the left tail's link farthest from
-#: such links; 0: not checked (shipped: a lead measured in docs/motions.md)
-BOW_SECOND_STRAND_M = 0.0
 #: the right comes from this far further back along its approach, so its fingers do not sweep
 #: through the strand
 BOW_AROUND_BACK_M = 0.05
