@@ -72,6 +72,7 @@ class ExpertPolicy(Policy):
 
     def reset(self, spec: TrialSpec) -> None:
         self.spec = spec
+        self.bow = spec.knot == "bowknot"  # the grasp check, its opening and retry follow the knot
         self.state: State | None = None
         self.player: mo.SegmentPlayer | None = None
         self.phase = ""
@@ -240,21 +241,16 @@ class ExpertPolicy(Policy):
 
     def _plan_bow_close(self) -> list[mo.Segment]:
         assert self.player is not None
-        st = self.bow_steps
         return mo.right_close_segments(
-            self.player.left,
-            self.player.right,
-            open_m=mo.BOW_GRAB_OPEN_M,
-            centre_steps=st.right_centre,
-            close_steps=st.right_close,
+            self.player.left, self.player.right, steps=self.bow_steps, open_m=mo.BOW_GRAB_OPEN_M
         )
 
     def _right_holds_its_strand(self, held: int) -> bool:
         """Whether the right's grasp is the one action 2 is for: the overhand's, any rope (the
         strand below the knot is the only one there); the bowknot's, the left tail (not the right
         tail's bight the left holds, nor its own turn)."""
-        if self.spec is not None and self.spec.knot == "bowknot":
-            return mo.BOW_TAIL_LINKS[0] - 2 <= held < mo.BOW_TAIL_LINKS[1]
+        if self.bow:
+            return 0 <= held < mo.BOW_TAIL_LINKS[1]
         return held >= 0
 
     def _check_right_grasp(self) -> list[mo.Segment]:
@@ -269,7 +265,7 @@ class ExpertPolicy(Policy):
         self.log.append(f"right holds link {held}: not its strand, again")
         self.right_retries += 1
         left, right = self.player.left, self.player.right
-        opening = mo.BOW_GRAB_OPEN_M if self.spec is not None and self.spec.knot == "bowknot" else mo.OPEN_M
+        opening = mo.BOW_GRAB_OPEN_M if self.bow else mo.OPEN_M
         back = right.moved(*(-right.approach() * (mo.CENTRE_ADVANCE_M + mo.HANGING_BACK_M)))
         return [
             mo.Segment("action2", left, right, mo.CLOSED_M, opening, 1, "right_reopen"),
@@ -278,8 +274,8 @@ class ExpertPolicy(Policy):
         ]
 
     def _plan_grasp_retry(self) -> list[mo.Segment]:
-        assert self.player is not None and self.spec is not None
-        bow = self.spec.knot == "bowknot"
+        assert self.player is not None
+        bow = self.bow
         aim = self._bow_aim if bow else self._hanging_aim
         opening = mo.BOW_GRAB_OPEN_M if bow else mo.OPEN_M
         return [

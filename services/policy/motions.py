@@ -307,21 +307,17 @@ def right_close_segments(
     left: HandPose,
     right: HandPose,
     advance_m: float = 0.0,
-    steps: OverhandSteps | None = None,
+    steps: OverhandSteps | BowSteps | None = None,
     open_m: float = OPEN_M,
-    centre_steps: int | None = None,
-    close_steps: int | None = None,
 ) -> list[Segment]:
     """Action 2 ends: the right, open ``open_m``, advances ``advance_m`` plus CENTRE_ADVANCE_M
-    (fingertip -> the rope at the pads' centre) along its approach, then closes. The segments' steps
-    are the overhand's (``steps``) unless ``centre_steps`` / ``close_steps`` say (the bowknot's)."""
+    (fingertip -> the rope at the pads' centre) along its approach, then closes; ``steps``' own
+    ``right_centre`` / ``right_close`` counts (the overhand's or the bowknot's)."""
     st = steps or STEPS
     at = right.moved(*(right.approach() * (advance_m + CENTRE_ADVANCE_M)))
-    centre = st.right_centre if centre_steps is None else centre_steps
-    close = st.right_close if close_steps is None else close_steps
     return [
-        Segment("action2", left, at, CLOSED_M, open_m, centre, "right_centre"),
-        Segment("action2", left, at, CLOSED_M, CLOSED_M, close, "right_close"),
+        Segment("action2", left, at, CLOSED_M, open_m, st.right_centre, "right_centre"),
+        Segment("action2", left, at, CLOSED_M, CLOSED_M, st.right_close, "right_close"),
     ]
 
 
@@ -548,12 +544,5 @@ def bowknot_segments(
     left = segs[-1].left
     approach = bow_approach_segments(left, np.asarray(strand, dtype=float), st)
     segs += approach
-    segs += right_close_segments(
-        left,
-        approach[-1].right,
-        HANGING_BACK_M,
-        open_m=BOW_GRAB_OPEN_M,
-        centre_steps=st.right_centre,
-        close_steps=st.right_close,
-    )
+    segs += right_close_segments(left, approach[-1].right, HANGING_BACK_M, st, BOW_GRAB_OPEN_M)
     return segs + bow_withdraw_segments(left, segs[-1].right, st, withdraw)
