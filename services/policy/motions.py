@@ -465,6 +465,10 @@ BOW_AROUND_BACK_M = 0.05
 #: outward, the right out to this y), which tightens the bow before anything lets go
 BOW_RIGHT_WITHDRAW_DY_M = -0.05
 BOW_LEFT_APART_M = 0.06
+# How far the left rises while the right carries its turn in behind the left tail: it pulls the right
+# tail's arch taut, so the arch's leg rising to the left's fingertips does not sag onto the left tail
+# where the right closes (docs/motions.md, "The left rises during the approach").
+BOW_LEFT_LIFT_M = 0.0
 BOW_RIGHT_APART_Y_M = -0.20
 #: the left tail's link nearest BOW_GRAB_Z_M in the nominal state (TrialSpec(randomise=False): the
 #: expert's log of `scripts/expert_dev.py --nominal --knot bowknot`, session 14: link 23 at (0.438,
@@ -500,6 +504,7 @@ def bow_approach_segments(left: HandPose, strand: np.ndarray, steps: BowSteps | 
     st = steps or BOW_STEPS
     pre = bow_grab_pregrasp(strand)
     back = pre.moved(*(-pre.approach() * BOW_AROUND_BACK_M))
+    left = left.moved(dz=BOW_LEFT_LIFT_M)
     return [
         Segment("action2", left, back, CLOSED_M, BOW_GRAB_OPEN_M, st.right_around, "right_around"),
         Segment("action2", left, pre, CLOSED_M, BOW_GRAB_OPEN_M, st.right_behind, "right_behind"),
@@ -544,5 +549,6 @@ def bowknot_segments(
     left = segs[-1].left
     approach = bow_approach_segments(left, np.asarray(strand, dtype=float), st)
     segs += approach
+    left = approach[-1].left
     segs += right_close_segments(left, approach[-1].right, HANGING_BACK_M, st, BOW_GRAB_OPEN_M)
     return segs + bow_withdraw_segments(left, segs[-1].right, st, withdraw)
