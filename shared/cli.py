@@ -220,20 +220,35 @@ def runs_start(
     trials: Annotated[int, typer.Option(min=1, help="trials of the run (the paper: 20)")] = 20,
     seed: Annotated[int, typer.Option(help="the first trial's scenario seed")] = 0,
     max_steps: Annotated[int | None, typer.Option(min=1, help="cut trials short (plumbing checks)")] = None,
+    model: Annotated[
+        str | None,
+        typer.Option(
+            help="cae-lstm only: the checkpoint folder under KNOTLAB_MODELS_ROOT (default: default)"
+        ),
+    ] = None,
+    record: Annotated[
+        bool, typer.Option(help="whether the recorder writes each trial's MCAP file (--no-record: none)")
+    ] = True,
     follow: Annotated[
         bool, typer.Option(help="follow the run with a progress bar, then print the tables")
     ] = True,
 ) -> None:
     """Queue a run (POST /runs) and, by default, follow it to the end."""
-    body = {"policy": policy, "knot": knot, "rope": rope, "trials": trials, "seed": seed}
+    body: dict[str, object] = {"policy": policy, "knot": knot, "rope": rope, "trials": trials, "seed": seed}
     if pattern is not None:
         body["pattern"] = pattern
     if max_steps is not None:
         body["max_steps"] = max_steps
+    if model is not None:
+        body["model"] = model
+    if not record:
+        body["record"] = False
     with _controller() as http:
         run = _call(http, "POST", "/runs", json=body).json()
+        label = f"{policy} ({run['model']})" if run.get("model") else policy
         typer.echo(
-            f"queued {run['run_id']}: {policy} {knot} {rope} pattern {run['pattern']}, {trials} trials"
+            f"queued {run['run_id']}: {label} {knot} {rope} pattern {run['pattern']}, {trials} trials"
+            + ("" if record else ", not recorded")
         )
         if not follow:
             return
@@ -257,8 +272,9 @@ def runs_list() -> None:
     with _controller() as http:
         for r in _call(http, "GET", "/runs").json():
             st = r["states"]
+            label = f"{r['policy']} ({r['model']})" if r.get("model") else r["policy"]
             typer.echo(
-                f"{r['run_id']}  {r['policy']:<11} {r['knot']:<8} {r['rope']:<8} p{r['pattern'] or '-'}  "
+                f"{r['run_id']}  {label:<11} {r['knot']:<8} {r['rope']:<8} p{r['pattern'] or '-'}  "
                 f"{st['done']}/{r['trials']} done, {r['successes']} ok, {st['error']} errors, "
                 f"{st['queued']} queued, {st['running']} running"
             )

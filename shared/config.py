@@ -15,10 +15,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 ENV_PREFIX = "KNOTLAB_"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_MODEL = "default"
+"""The checkpoint folder under ``models_root`` that a cae-lstm run uses when it names none."""
+CHECKPOINT_FILES = ("config.json", "model.safetensors")
+"""What a CAE-LSTM checkpoint folder holds (knotlab.policy.cae_lstm loads them)."""
 
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|quic|tls|ws|unixsock-stream)/.+$")
 _NS_RE = re.compile(r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$")
@@ -68,13 +72,26 @@ class Settings(BaseModel):
         le=600,
         description="lockstep: seconds the sim waits for a command before it ends the trial",
     )
+    models_root: Path = Field(
+        Path("models"), description="the folder of checkpoint folders: a run's model names one of them"
+    )
     model_dir: Path = Field(
-        Path("models/default"), description="policy: the CAE-LSTM checkpoint folder a replica loads"
+        Path("models") / DEFAULT_MODEL,
+        description="policy: the CAE-LSTM checkpoint a replica loads for a trial that names no model "
+        "(default: KNOTLAB_MODELS_ROOT/default)",
     )
     trial_timeout_s: float = Field(
         900.0, gt=0, description="controller: seconds a trial may run before it is counted as an error"
     )
     foxglove_port: int = Field(0, ge=0, le=65535, description="recorder's Foxglove WebSocket port (0: off)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _model_dir_under_root(cls, data: object) -> object:
+        # model_dir follows models_root unless it is set itself (KNOTLAB_MODEL_DIR keeps working)
+        if isinstance(data, dict) and "models_root" in data and "model_dir" not in data:
+            return {**data, "model_dir": Path(str(data["models_root"])) / DEFAULT_MODEL}
+        return data
 
     @field_validator("zenoh_connect", "zenoh_listen", mode="before")
     @classmethod

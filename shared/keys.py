@@ -55,6 +55,15 @@ class Keys:
     def policy_close(self, pid: str) -> str:
         return f"{self.ns}/policy/{_check_part(pid, 'policy id')}/close"
 
+    # the recorder's episodes
+    def recorder_episode(self, rid: str) -> str:
+        """Queryable of one recorder: ``{"trial_id": ...}`` -> the trial's episode file and whether it is closed."""
+        return f"{self.ns}/recorder/{_check_part(rid, 'recorder id')}/episode"
+
+    def recorder_episodes(self) -> str:
+        """Selector reaching the episode queryable of every recorder."""
+        return f"{self.ns}/recorder/*/episode"
+
     # per-trial streams
     def trial(self, tid: str, topic: str) -> str:
         """The key of one of a trial's streams (``obs``, ``cmd``, ``state``, ...)."""

@@ -9,6 +9,7 @@ right arm 6 joints (rad), right gripper opening (m).
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -20,6 +21,9 @@ KNOTS = ("overhand", "bowknot")
 ROPES = ("red-blue", "white", "custom")
 CLOCKS = ("lockstep", "realtime")
 POLICIES = ("expert", "handcrafted", "cae-lstm")  # what a policy replica can build (knotlab.policy.base)
+LEARNED_POLICIES = ("cae-lstm",)  # the policies that load a checkpoint (TrialSpec.model names it)
+# a model is one plain folder name (used with fullmatch): no '/', no '..', no leading '.'
+_MODEL_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
 PHASES = ("initial", "action1", "action2", "action3", "judge")
 
 
@@ -58,6 +62,8 @@ class TrialSpec:
     max_duration_s: float | None = None
     policy: str = ""
     model_id: str = ""
+    model: str = ""  # a checkpoint folder under the models root (learned policies); "": the replica's own
+    record: bool = True  # False: the recorder writes no file for this trial
 
     def validated(self) -> TrialSpec:
         """This spec with defaults filled in (pattern 1 for an overhand); raises :class:`SpecError`."""
@@ -88,6 +94,19 @@ class TrialSpec:
             raise SpecError(f"max_steps: expected a positive step count, got {self.max_steps!r}")
         if self.max_duration_s is not None and self.max_duration_s <= 0:
             raise SpecError(f"max_duration_s: expected a positive duration, got {self.max_duration_s!r}")
+        if self.model:
+            if not isinstance(self.model, str) or not _MODEL_NAME.fullmatch(self.model):
+                raise SpecError(
+                    "model: expected a checkpoint folder name (letters, digits, '.', '_', '-'; no '/' or "
+                    f"'..'), got {self.model!r}"
+                )
+            if self.policy not in LEARNED_POLICIES:
+                raise SpecError(
+                    f"model: only for policy {' or '.join(LEARNED_POLICIES)} (a checkpoint folder), "
+                    f"not for {self.policy or 'expert'!r}"
+                )
+        if not isinstance(self.record, bool):
+            raise SpecError(f"record: expected true or false, got {self.record!r}")
         return dataclasses.replace(self, pattern=pattern)
 
 

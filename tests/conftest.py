@@ -91,3 +91,18 @@ def wait_until(predicate, timeout_s: float, poll_s: float = 0.05) -> bool:
             return True
         time.sleep(poll_s)
     return predicate()
+
+
+def untrained_checkpoint(folder: Path, seed: int = 0) -> dict:
+    """A loadable CAE-LSTM checkpoint of the small config with random weights (no training: for
+    plumbing tests); returns its config.json content."""
+    import numpy as np
+    import torch
+
+    from knotlab.policy.cae_lstm_model import CAE, CONFIGS, Scaler, StepLSTM
+    from knotlab.policy.cae_lstm_train import save_checkpoint
+
+    cfg = CONFIGS["small"]
+    torch.manual_seed(seed)
+    scaler = Scaler(np.full(cfg.lstm_io, -1.0), np.full(cfg.lstm_io, 1.0))
+    return save_checkpoint(folder, cfg, CAE(cfg), StepLSTM(cfg), scaler)

@@ -22,13 +22,19 @@ from knotlab.directory import ServiceDirectory
 from knotlab.evaluate import run_collect
 from knotlab.messages import Observation, PolicyStep, TrialSpec
 from knotlab.policy.base import make_policy
-from knotlab.policy.cae_lstm import CaeLstmPolicy, CheckpointError, load_checkpoint
+from knotlab.policy.cae_lstm import (
+    MAX_LOADED_CHECKPOINTS,
+    CaeLstmPolicy,
+    CheckpointError,
+    load_checkpoint,
+    loaded_checkpoints,
+)
 from knotlab.policy.cae_lstm_model import CAE, CONFIGS, Scaler, StepLSTM
 from knotlab.policy.cae_lstm_train import TrainingError, TrainSettings, load_episodes, train
 from knotlab.recorder.episode import EpisodeReader
 from knotlab.trial_client import run_trial_over_bus
 
-from conftest import PY, Procs, stack_env, wait_until
+from conftest import PY, Procs, stack_env, untrained_checkpoint, wait_until
 
 QUICK = TrainSettings(config="small", cae_epochs=6, lstm_epochs=150, keep="all", seed=3)
 
@@ -158,6 +164,18 @@ def test_bad_checkpoints_and_data_are_refused_by_name(demos, model, tmp_path) ->
         load_episodes(tmp_path / "nothing", "all")
     with pytest.raises(TrainingError, match="config"):
         TrainSettings(config="huge")
+
+
+def test_a_process_loads_each_checkpoint_folder_once_and_keeps_a_few(tmp_path) -> None:
+    folders = [tmp_path / f"m{i}" for i in range(MAX_LOADED_CHECKPOINTS + 1)]
+    ids = [untrained_checkpoint(f, seed=i)["model_id"] for i, f in enumerate(folders)]
+    a, b, a_again = CaeLstmPolicy(folders[0]), CaeLstmPolicy(folders[1]), CaeLstmPolicy(folders[0])
+    assert a_again.cae is a.cae and a_again.lstm is a.lstm  # not loaded again for the next trial
+    assert b.cae is not a.cae and (a.model_id, b.model_id) == (ids[0], ids[1])
+    newest = [CaeLstmPolicy(folder) for folder in folders[1:]][-1]  # one folder more than are kept
+    assert str(folders[0].resolve()) not in loaded_checkpoints()  # the least recently used went
+    assert len(loaded_checkpoints()) == MAX_LOADED_CHECKPOINTS
+    assert CaeLstmPolicy(folders[0]).cae is not a.cae and CaeLstmPolicy(folders[-1]).cae is newest.cae
 
 
 @pytest.fixture

@@ -204,3 +204,18 @@ def test_spec_validation_names_the_field() -> None:
         TrialSpec("t", rope_rgb=[2.0, 0, 0]).validated()
     with pytest.raises(SpecError, match="max_steps"):
         TrialSpec("t", max_steps=0).validated()
+
+
+def test_spec_model_and_record_are_validated_and_travel() -> None:
+    spec = TrialSpec("t", policy="cae-lstm", model="exp1", record=False).validated()
+    back = decode(encode(spec), TrialSpec)
+    assert (back.model, back.record) == ("exp1", False)
+    assert TrialSpec("t").record is True and TrialSpec("t").model == ""  # the replica's own checkpoint
+    for bad in ("../exp1", "a/b", "..", ".hidden", "a b", "x" * 101):
+        with pytest.raises(SpecError, match="model: expected a checkpoint folder name"):
+            TrialSpec("t", policy="cae-lstm", model=bad).validated()
+    for policy in ("expert", "handcrafted", ""):
+        with pytest.raises(SpecError, match="model: only for policy cae-lstm"):
+            TrialSpec("t", policy=policy, model="exp1").validated()
+    with pytest.raises(SpecError, match="record"):
+        TrialSpec("t", record="no").validated()  # type: ignore[arg-type]

@@ -42,6 +42,11 @@ def test_bad_requests_name_the_field() -> None:
         (RunRequest(""), "policy"),
         (RunRequest("magic"), "policy"),
         (RunRequest("expert", clock="sundial"), "clock"),
+        (RunRequest("expert", model="exp1"), "model: only for policy cae-lstm"),
+        (RunRequest("handcrafted", model="default"), "model: only for policy cae-lstm"),
+        (RunRequest("cae-lstm", model=""), "model: must not be empty"),
+        (RunRequest("cae-lstm", model="../exp1"), "model: expected a checkpoint folder name"),
+        (RunRequest("cae-lstm", model="models/exp1"), "model: expected a checkpoint folder name"),
     ):
         with pytest.raises(RunError, match=field):
             request.template()
@@ -126,3 +131,73 @@ def test_stats_lay_out_the_papers_tables_with_wilson_intervals(tmp_path) -> None
     text = markdown(store.condition_counts())
     assert "95.0% (19/20) [76.4-99.1]" in text and "2 pending" in text
     assert s["totals"] == {"judged": 20, "successes": 19, "errors": 0, "pending": 2}
+
+
+def test_the_model_and_the_record_flag_travel_in_the_template_to_every_trial(tmp_path) -> None:
+    store = ResultsStore(tmp_path / "c.sqlite3")
+    learned = store.create_run(RunRequest("cae-lstm", trials=1))
+    named = store.create_run(RunRequest("cae-lstm", model="exp2", trials=1, record=False))
+    store.create_run(RunRequest("expert", trials=1))
+    assert (learned["model"], learned["spec"]["model"], learned["record"]) == ("default", "default", True)
+    assert (named["model"], named["record"]) == ("exp2", False)
+    specs = [store.claim("s", "p") for _ in range(3)]
+    assert [(s.policy, s.model, s.record) for s in specs] == [
+        ("cae-lstm", "default", True),
+        ("cae-lstm", "exp2", False),
+        ("expert", "", True),
+    ]
+    for spec in specs:
+        store.finish(spec.trial_id, judged(spec.trial_id, True))
+    # two checkpoints of one policy are two conditions, labelled with the model
+    labels = sorted(row["policy"] for row in summary(store.condition_counts())["table_ii"]["rows"])
+    assert labels == ["cae-lstm (default)", "cae-lstm (exp2)", "expert"]
+
+
+def test_a_run_is_finished_only_once_its_recordings_are_settled(tmp_path) -> None:
+    store = ResultsStore(tmp_path / "c.sqlite3", max_attempts=1)
+    store.create_run(RunRequest("expert", trials=3))
+    a, b, c = (store.claim("s", "p") for _ in range(3))
+    store.finish(a.trial_id, judged(a.trial_id, True), no_recording=None)  # waits for the recorder
+    store.finish(b.trial_id, judged(b.trial_id, False), no_recording="the run asked for no recording")
+    assert store.fail(c.trial_id, "lost sim s", retry=True, no_recording=None) == "error"
+    run = store.run("run-0001")
+    assert run["states"]["done"] == 2 and run["states"]["error"] == 1
+    assert not run["finished"] and run["recordings_pending"] == 2
+    assert [t for t, _, _ in store.pending_recordings()] == [a.trial_id, c.trial_id]
+    assert store.set_recording(a.trial_id, "20260101T000000.000Z_run-0001-0000.mcap")
+    assert not store.set_recording(b.trial_id, "late.mcap")  # not pending: left as it is
+    assert not store.run("run-0001")["finished"]
+    store.set_recording(c.trial_id, None, "no recorder answered")
+    assert store.run("run-0001")["finished"] and store.runs()[0]["finished"]
+    rows = {r.trial_id: r for r in store.trials("run-0001")}
+    assert (rows[a.trial_id].recording, rows[a.trial_id].recording_state) == (
+        "20260101T000000.000Z_run-0001-0000.mcap",
+        "closed",
+    )
+    assert (rows[b.trial_id].recording, rows[b.trial_id].recording_reason) == (
+        None,
+        "the run asked for no recording",
+    )
+    assert (
+        rows[c.trial_id].recording_state == "none"
+        and rows[c.trial_id].recording_reason == "no recorder answered"
+    )
+
+
+def test_a_version_1_store_is_migrated_in_place(tmp_path) -> None:
+    path = tmp_path / "c.sqlite3"
+    store = ResultsStore(path)
+    store.create_run(RunRequest("expert", trials=2))
+    first = store.claim("s", "p")
+    store.finish(first.trial_id, judged(first.trial_id, True))
+    store.close()
+    with sqlite3.connect(path) as db:  # what a version-1 controller left: no recording columns
+        for column in ("recording", "recording_state", "recording_reason"):
+            db.execute(f"ALTER TABLE trials DROP COLUMN {column}")
+        db.execute("UPDATE meta SET value = '1' WHERE key = 'schema_version'")
+    again = ResultsStore(path)
+    done = again.trial(first.trial_id)
+    assert done.state == "done" and done.recording is None and "not tracked" in done.recording_reason
+    assert again.claim("s", "p").trial_id == "run-0001-0001"
+    with sqlite3.connect(path) as db:
+        assert db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0] == "2"

@@ -10,6 +10,10 @@ What cannot be judged is an *error*, counted apart from failures (DESIGN.md sect
 whose token is lost during the trial, a sim or policy refusing the start, a command timeout, no
 Result in time. Such a trial goes back in the queue while it has attempts left
 (``ResultsStore.max_attempts``), so a killed replica costs time, not data.
+
+A trial that has ended frees its sim at once; its recording stays ``pending`` until the
+:class:`RecordingWatcher` hears from the recorder that the file is closed (or that there is none),
+so a run is only called finished once its files are whole.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from knotlab.logs import get_logger
 from knotlab.messages import TrialSpec
 from knotlab.trial_client import TrialError, run_trial_over_bus
 
+from .recordings import NO_RECORDER, RECORDING_WAIT_S, RecordingWatcher
 from .store import ResultsStore
 
 log = get_logger("api.scheduler")
@@ -47,8 +52,10 @@ class Scheduler:
         directory: ServiceDirectory,
         trial_timeout_s: float = 900.0,
         poll_s: float = 0.25,
+        recording_wait_s: float = RECORDING_WAIT_S,
     ):
         self.store, self.bus, self.directory = store, bus, directory
+        self.recordings = RecordingWatcher(store, bus, directory, wait_s=recording_wait_s)
         self.trial_timeout_s = trial_timeout_s
         self.poll_s = poll_s
         self._lock = threading.Lock()
@@ -63,6 +70,10 @@ class Scheduler:
         recovered = self.store.recover()
         if recovered:
             log.info("requeued trials a previous controller left running", trials=recovered)
+        for trial_id, state, started_s in self.store.pending_recordings():
+            # ended under a previous controller, its file not yet confirmed: ask again
+            self.recordings.track(trial_id, started_s, close=state == "error")
+        self.recordings.start()
         self._thread = threading.Thread(target=self._loop, name="scheduler", daemon=True)
         self._thread.start()
 
@@ -76,6 +87,7 @@ class Scheduler:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
+        self.recordings.stop(timeout_s)
 
     # ------------------------------------------------------------------ state
     def running(self) -> list[Assignment]:
@@ -156,6 +168,23 @@ class Scheduler:
                 return f"{kind} {sid}"
         return None
 
+    def _no_recording(self, spec: TrialSpec) -> str | None:
+        """Why the trial that just ended has no recording to wait for, or None: wait for it."""
+        if not spec.record:
+            return "the run asked for no recording (record: false)"
+        if not self.recordings.recorders():
+            return NO_RECORDER
+        return None
+
+    def _failed(self, spec: TrialSpec, a: Assignment, error: str, retry: bool, result: bool) -> str:
+        """Store an attempt that was not judged; a trial that stays ``error`` has its file closed.
+        ``result``: a Result (with its error) came, so the recorder closes the file by itself."""
+        no_recording = self._no_recording(spec)
+        state = self.store.fail(spec.trial_id, error, retry=retry, no_recording=no_recording)
+        if state == "error" and no_recording is None:
+            self.recordings.track(spec.trial_id, a.started, close=not result)
+        return state
+
     def _run(self, spec: TrialSpec, a: Assignment) -> None:
         try:
             result = run_trial_over_bus(
@@ -167,16 +196,19 @@ class Scheduler:
                 lost=lambda: self._lost(a),
             )
             if result.error:
-                state = self.store.fail(spec.trial_id, f"{result.error}: {result.reason}", retry=True)
+                state = self._failed(spec, a, f"{result.error}: {result.reason}", retry=True, result=True)
                 log.warning("trial not judged", trial=spec.trial_id, error=result.error, now=state)
             else:
-                self.store.finish(spec.trial_id, result)
+                no_recording = self._no_recording(spec)
+                self.store.finish(spec.trial_id, result, no_recording=no_recording)
+                if no_recording is None:
+                    self.recordings.track(spec.trial_id, a.started)
                 log.info("trial judged", trial=spec.trial_id, success=result.success, knot=result.knot_found)
         except TrialError as exc:
-            state = self.store.fail(spec.trial_id, str(exc), retry=True)
+            state = self._failed(spec, a, str(exc), retry=True, result=False)
             log.warning("trial could not run", trial=spec.trial_id, error=str(exc), now=state)
         except Exception as exc:  # never lose the row: record what happened
-            self.store.fail(spec.trial_id, f"controller error: {exc!r}", retry=False)
+            self._failed(spec, a, f"controller error: {exc!r}", retry=False, result=False)
             log.error("trial crashed in the controller", trial=spec.trial_id, error=repr(exc))
         finally:
             with self._lock:

@@ -26,7 +26,10 @@ running are queued again), assigns queued trials to free sim workers and policy 
 the bus, and serves on KNOTLAB_API_HOST:KNOTLAB_API_PORT (default 127.0.0.1:8000):
 
   POST /runs {"policy": "expert", "knot": "overhand", "rope": "white", "pattern": 2, "trials": 20}
+             (a cae-lstm run names a checkpoint under KNOTLAB_MODELS_ROOT: "model": "exp1")
   GET  /runs, /runs/<id>, /stats (?format=markdown), /health, / (dashboard), /docs (OpenAPI)
+  GET  /trials/<id>/recording  the trial's MCAP file from KNOTLAB_DATA/episodes, once the recorder
+                               has closed it (a run is finished only when all of its are)
 
 With KNOTLAB_API_TOKEN set, requests need "Authorization: Bearer <token>"."""
 
@@ -60,7 +63,15 @@ def main(argv: list[str] | None = None) -> int:
         scheduler.start()
         try:
             config = uvicorn.Config(
-                create_app(directory, store, scheduler, camera, token=settings.api_token),
+                create_app(
+                    directory,
+                    store,
+                    scheduler,
+                    camera,
+                    token=settings.api_token,
+                    models_root=settings.models_root,
+                    episodes_dir=settings.data / "episodes",
+                ),
                 host=settings.api_host,
                 port=settings.api_port,
                 log_level="warning",

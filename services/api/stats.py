@@ -1,6 +1,7 @@
 """Success statistics like the paper's tables: counts, rates and Wilson 95% intervals per condition.
 
-Input is :meth:`ResultsStore.condition_counts` (one row per policy x knot x rope x pattern). Only
+Input is :meth:`ResultsStore.condition_counts` (one row per policy (and model) x knot x rope x
+pattern; a learned policy's rows are labelled with their checkpoint, ``cae-lstm (exp1)``). Only
 judged trials count towards a rate; trials that could not be run (lost service, timeout) are
 reported beside it as errors, never as failures, and pending ones as pending.
 
@@ -29,6 +30,12 @@ class Cell:
     successes: int
     errors: int
     pending: int
+    model: str = ""
+
+    @property
+    def label(self) -> str:
+        """The policy as the tables show it: with its model when it has one."""
+        return f"{self.policy} ({self.model})" if self.model else self.policy
 
     @property
     def rate(self) -> float | None:
@@ -64,6 +71,7 @@ def cells(rows: list[dict[str, Any]]) -> list[Cell]:
             successes=int(r["successes"] or 0),
             errors=int(r["errors"] or 0),
             pending=int(r["pending"] or 0),
+            model=str(r.get("model") or ""),
         )
         for r in rows
     ]
@@ -82,9 +90,9 @@ TABLES = (
 def _layout(
     found: list[Cell], columns: tuple[tuple[str, int | None], ...]
 ) -> list[tuple[str, str, list[Cell | None]]]:
-    """(policy, rope, the cell of each column or None) for every policy x rope that has a column."""
-    by_key = {(c.policy, c.rope, c.knot, c.pattern): c for c in found}
-    keys = sorted({(c.policy, c.rope) for c in found if (c.knot, c.pattern) in columns})
+    """(policy label, rope, the cell of each column or None) for every policy x rope that has a column."""
+    by_key = {(c.label, c.rope, c.knot, c.pattern): c for c in found}
+    keys = sorted({(c.label, c.rope) for c in found if (c.knot, c.pattern) in columns})
     return [(policy, rope, [by_key.get((policy, rope, *col)) for col in columns]) for policy, rope in keys]
 
 
@@ -145,7 +153,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     ]
     for c in found:
         out.append(
-            f"| {c.policy} | {c.knot} | {c.rope} | {c.pattern if c.pattern is not None else '-'} | {c.text()} |"
+            f"| {c.label} | {c.knot} | {c.rope} | {c.pattern if c.pattern is not None else '-'} | {c.text()} |"
         )
     if not found:
         out.append("| (no trials yet) | | | | |")

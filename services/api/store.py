@@ -11,6 +11,11 @@ with seeds ``seed, seed+1, ...``. Every trial is a row that moves through
 A controller that starts on an existing file puts the trials it finds ``running`` back in the queue
 (:meth:`ResultsStore.recover`): their services never reported, so they run again.
 
+A trial that ends (``done``, or ``error`` for good) also has a *recording* state: ``pending`` while
+the controller waits for the recorder to say the trial's MCAP file is closed, then ``closed`` (the
+file's name in ``recording``) or ``none`` (``recording_reason`` says why). A run is ``finished``
+only when every trial has ended and no recording is pending, so a finished run's files are whole.
+
 One connection, serialised by a lock: the scheduler's threads and the HTTP handlers share it.
 """
 
@@ -26,10 +31,13 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from knotlab.messages import POLICIES, Result, SpecError, TrialSpec
+from knotlab.config import DEFAULT_MODEL
+from knotlab.messages import LEARNED_POLICIES, POLICIES, Result, SpecError, TrialSpec
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""1: runs and trials; 2: a trial's recording (a version-1 file is migrated in place when opened)."""
 TRIAL_STATES = ("queued", "running", "done", "error", "cancelled")
+RECORDING_STATES = ("pending", "closed", "none")
 
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -65,10 +73,22 @@ CREATE TABLE IF NOT EXISTS trials (
     steps INTEGER,
     sim_time_s REAL,
     error TEXT,
-    result TEXT
+    result TEXT,
+    recording TEXT,
+    recording_state TEXT,
+    recording_reason TEXT
 );
 CREATE INDEX IF NOT EXISTS trials_by_state ON trials (state, run_id, idx);
 """
+_MIGRATIONS = {
+    # version -> the statements that bring a file of that version to the next one
+    1: [
+        "ALTER TABLE trials ADD COLUMN recording TEXT",
+        "ALTER TABLE trials ADD COLUMN recording_state TEXT",
+        "ALTER TABLE trials ADD COLUMN recording_reason TEXT",
+    ],
+}
+_NOT_TRACKED = "not tracked: the trial was stored by a controller before recordings were"
 
 
 class RunError(ValueError):
@@ -91,11 +111,21 @@ class RunRequest:
     rope_rgb: list[float] | None = None
     rope_params: dict[str, float] | None = None
     note: str = ""
+    model: str | None = None
+    record: bool = True
 
     def template(self) -> TrialSpec:
-        """The validated TrialSpec every trial of the run copies (raises RunError naming the field)."""
+        """The validated TrialSpec every trial of the run copies (raises RunError naming the field).
+
+        A learned policy's run names its checkpoint folder (``model``, default ``default``); whether
+        that folder exists is the controller's check (it knows the models root), not the store's."""
         if self.policy not in POLICIES:
             raise RunError(f"policy: expected one of {POLICIES}, got {self.policy!r}")
+        model = self.model
+        if model is None:
+            model = DEFAULT_MODEL if self.policy in LEARNED_POLICIES else ""
+        elif model == "":
+            raise RunError("model: must not be empty (a checkpoint folder name under the models root)")
         if not 1 <= self.trials <= 10_000:
             raise RunError(f"trials: expected 1 to 10000, got {self.trials}")
         if self.seed < 0:
@@ -112,6 +142,8 @@ class RunRequest:
             clock=self.clock,
             max_steps=self.max_steps,
             policy=self.policy,
+            model=model,
+            record=self.record,
         )
         try:
             return spec.validated()
@@ -140,6 +172,9 @@ class TrialRow:
     steps: int | None
     sim_time_s: float | None
     error: str | None
+    recording: str | None  # the trial's MCAP file name (under KNOTLAB_DATA/episodes), once closed
+    recording_state: str | None  # None while the trial has not ended; else one of RECORDING_STATES
+    recording_reason: str | None  # why there is no recording
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -152,6 +187,9 @@ def _trial(row: sqlite3.Row) -> TrialRow:
     data = dict(row)
     if data["success"] is not None:
         data["success"] = bool(data["success"])
+    if data["recording_state"] is None and data["state"] in ("done", "error", "cancelled"):
+        data["recording_state"] = "none"
+        data["recording_reason"] = "the trial was cancelled" if data["state"] == "cancelled" else _NOT_TRACKED
     return TrialRow(**data)
 
 
@@ -175,11 +213,21 @@ class ResultsStore:
         found = self._db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
         if found is None:
             self._db.execute("INSERT INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-        elif int(found[0]) != SCHEMA_VERSION:
+            return
+        version = int(found[0])
+        if version not in _MIGRATIONS and version != SCHEMA_VERSION:
             raise RuntimeError(
                 f"{self.path}: results store schema {found[0]}, this controller reads {SCHEMA_VERSION}; "
                 "move the file away or use another KNOTLAB_DATA"
             )
+        if version == SCHEMA_VERSION:
+            return
+        with self._tx() as db:  # an older file is brought up to date in one transaction
+            while version in _MIGRATIONS:
+                for statement in _MIGRATIONS[version]:
+                    db.execute(statement)
+                version += 1
+            db.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(version),))
 
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
@@ -238,10 +286,12 @@ class ResultsStore:
                     "SELECT state, COUNT(*) FROM trials WHERE run_id = ? GROUP BY state", (run_id,)
                 ).fetchall()
             )
-            won = self._db.execute(
-                "SELECT COUNT(*) FROM trials WHERE run_id = ? AND state = 'done' AND success = 1", (run_id,)
-            ).fetchone()[0]
-        return _run_summary(row, counts, won)
+            won, pending = self._db.execute(
+                "SELECT COALESCE(SUM(state = 'done' AND success = 1), 0),"
+                " COALESCE(SUM(recording_state = 'pending'), 0) FROM trials WHERE run_id = ?",
+                (run_id,),
+            ).fetchone()
+        return _run_summary(row, counts, won, pending)
 
     def runs(self) -> list[dict[str, Any]]:
         """Every run, newest first."""
@@ -252,12 +302,14 @@ class ResultsStore:
                 "SELECT run_id, state, COUNT(*) FROM trials GROUP BY run_id, state"
             ):
                 counts.setdefault(run_id, {})[state] = n
-            won = dict(
-                self._db.execute(
-                    "SELECT run_id, COUNT(*) FROM trials WHERE state = 'done' AND success = 1 GROUP BY run_id"
-                ).fetchall()
-            )
-        return [_run_summary(r, counts.get(r["run_id"], {}), won.get(r["run_id"], 0)) for r in rows]
+            won: dict[str, tuple[int, int]] = {
+                run_id: (w, p)
+                for run_id, w, p in self._db.execute(
+                    "SELECT run_id, SUM(state = 'done' AND success = 1), SUM(recording_state = 'pending')"
+                    " FROM trials GROUP BY run_id"
+                )
+            }
+        return [_run_summary(r, counts.get(r["run_id"], {}), *won.get(r["run_id"], (0, 0))) for r in rows]
 
     def trials(self, run_id: str) -> list[TrialRow]:
         self.run(run_id)  # RunError for an unknown id
@@ -294,7 +346,8 @@ class ResultsStore:
         with self._tx() as db:
             cur = db.execute(
                 "UPDATE trials SET state = 'queued', sim_id = NULL, policy_id = NULL, started_s = NULL,"
-                " attempts = MAX(attempts - 1, 0) WHERE state = 'running'"
+                " attempts = MAX(attempts - 1, 0), recording = NULL, recording_state = NULL,"
+                " recording_reason = NULL WHERE state = 'running'"
             )
             return cur.rowcount
 
@@ -313,18 +366,24 @@ class ResultsStore:
                 return None
             db.execute(
                 "UPDATE trials SET state = 'running', attempts = attempts + 1, sim_id = ?, policy_id = ?,"
-                " started_s = ?, error = NULL WHERE trial_id = ?",
+                " started_s = ?, error = NULL, recording = NULL, recording_state = NULL,"
+                " recording_reason = NULL WHERE trial_id = ?",
                 (sim_id, policy_id, time.time(), row["trial_id"]),
             )
         template = TrialSpec(**json.loads(row["template"]))
         return replace(template, trial_id=row["trial_id"], seed=row["seed"])
 
-    def finish(self, trial_id: str, result: Result) -> None:
-        """Store the judge's Result of a running trial."""
+    def finish(
+        self, trial_id: str, result: Result, no_recording: str | None = "no recording tracked"
+    ) -> None:
+        """Store the judge's Result of a running trial. Its recording is ``pending`` when
+        ``no_recording`` is None (the caller goes on to :meth:`set_recording`), else ``none`` with
+        that reason; both in the same commit, so the run never looks finished in between."""
         with self._tx() as db:
             db.execute(
                 "UPDATE trials SET state = 'done', finished_s = ?, success = ?, knot_found = ?, reason = ?,"
-                " steps = ?, sim_time_s = ?, result = ? WHERE trial_id = ? AND state = 'running'",
+                " steps = ?, sim_time_s = ?, result = ?, recording_state = ?, recording_reason = ?"
+                " WHERE trial_id = ? AND state = 'running'",
                 (
                     time.time(),
                     int(result.success),
@@ -333,41 +392,82 @@ class ResultsStore:
                     result.steps,
                     result.sim_time_s,
                     json.dumps(_result_record(result)),
+                    "pending" if no_recording is None else "none",
+                    no_recording,
                     trial_id,
                 ),
             )
 
-    def fail(self, trial_id: str, error: str, retry: bool) -> str:
+    def fail(
+        self, trial_id: str, error: str, retry: bool, no_recording: str | None = "no recording tracked"
+    ) -> str:
         """Record that a running trial could not be run (not a judged failure). With ``retry`` and
-        attempts left it goes back in the queue; returns the trial's new state."""
+        attempts left it goes back in the queue; returns the trial's new state. A trial that stays
+        ``error`` gets its recording state as in :meth:`finish`."""
         with self._tx() as db:
             row = db.execute("SELECT attempts FROM trials WHERE trial_id = ?", (trial_id,)).fetchone()
             again = retry and row is not None and row["attempts"] < self.max_attempts
             state = "queued" if again else "error"
+            recording = None if again else ("pending" if no_recording is None else "none")
             db.execute(
                 "UPDATE trials SET state = ?, error = ?, finished_s = ?, sim_id = CASE WHEN ? THEN NULL ELSE sim_id END,"
-                " policy_id = CASE WHEN ? THEN NULL ELSE policy_id END WHERE trial_id = ? AND state = 'running'",
-                (state, error, None if again else time.time(), again, again, trial_id),
+                " policy_id = CASE WHEN ? THEN NULL ELSE policy_id END, recording_state = ?,"
+                " recording_reason = ? WHERE trial_id = ? AND state = 'running'",
+                (
+                    state,
+                    error,
+                    None if again else time.time(),
+                    again,
+                    again,
+                    recording,
+                    None if again else no_recording,
+                    trial_id,
+                ),
             )
         return state
 
-    # ------------------------------------------------------------------ statistics input
-    def condition_counts(self) -> list[dict[str, Any]]:
-        """Per condition (policy, knot, rope, pattern): judged trials, successes, errors, pending."""
+    def set_recording(self, trial_id: str, file: str | None, reason: str | None = None) -> bool:
+        """End a pending recording: ``file`` (a name in the episodes folder) is closed, or there is
+        none, for ``reason``. Returns False when the trial's recording was not pending."""
+        with self._tx() as db:
+            cur = db.execute(
+                "UPDATE trials SET recording = ?, recording_state = ?, recording_reason = ?"
+                " WHERE trial_id = ? AND recording_state = 'pending'",
+                (file, "closed" if file else "none", None if file else reason, trial_id),
+            )
+            return cur.rowcount == 1
+
+    def pending_recordings(self) -> list[tuple[str, str, float | None]]:
+        """``(trial_id, state, started_s)`` of every trial whose recording is still pending."""
         with self._lock:
             rows = self._db.execute(
-                "SELECT r.policy, r.knot, r.rope, r.pattern,"
+                "SELECT trial_id, state, started_s FROM trials WHERE recording_state = 'pending' ORDER BY trial_id"
+            ).fetchall()
+        return [(r["trial_id"], r["state"], r["started_s"]) for r in rows]
+
+    # ------------------------------------------------------------------ statistics input
+    def condition_counts(self) -> list[dict[str, Any]]:
+        """Per condition (policy and its model, knot, rope, pattern): judged trials, successes,
+        errors, pending. Two models of one policy are two conditions."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT r.policy, COALESCE(json_extract(r.template, '$.model'), '') AS model,"
+                " r.knot, r.rope, r.pattern,"
                 " SUM(t.state = 'done') AS judged, SUM(t.state = 'done' AND t.success = 1) AS successes,"
                 " SUM(t.state = 'error') AS errors, SUM(t.state IN ('queued', 'running')) AS pending"
                 " FROM trials t JOIN runs r ON r.run_id = t.run_id"
-                " GROUP BY r.policy, r.knot, r.rope, r.pattern ORDER BY r.policy, r.knot, r.rope, r.pattern"
+                " GROUP BY r.policy, model, r.knot, r.rope, r.pattern"
+                " ORDER BY r.policy, model, r.knot, r.rope, r.pattern"
             ).fetchall()
         return [dict(r) for r in rows]
 
 
-def _run_summary(row: sqlite3.Row, counts: dict[str, int], won: int) -> dict[str, Any]:
+def _run_summary(
+    row: sqlite3.Row, counts: dict[str, int], won: int, recordings_pending: int
+) -> dict[str, Any]:
     states = {s: int(counts.get(s, 0)) for s in TRIAL_STATES}
-    finished = states["done"] + states["error"] + states["cancelled"]
+    ended = states["done"] + states["error"] + states["cancelled"]
+    spec = json.loads(row["template"])
     return {
         "run_id": row["run_id"],
         "created_s": row["created_s"],
@@ -379,10 +479,14 @@ def _run_summary(row: sqlite3.Row, counts: dict[str, int], won: int) -> dict[str
         "seed": row["seed"],
         "note": row["note"],
         "cancelled": bool(row["cancelled"]),
+        "model": spec.get("model", ""),
+        "record": spec.get("record", True),
         "states": states,
-        "successes": won,
-        "finished": finished == row["trials"],
-        "spec": json.loads(row["template"]),
+        "successes": int(won or 0),
+        "recordings_pending": int(recordings_pending or 0),
+        # every trial ended and every recording closed (or known to be missing)
+        "finished": ended == row["trials"] and not recordings_pending,
+        "spec": spec,
     }
 
 

@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import json
 import math
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from knotlab import robot as rb
-from knotlab.config import Settings
+from knotlab.config import CHECKPOINT_FILES, Settings
 from knotlab.messages import JOINT_DIM, Command, Observation, TrialSpec
 
 from .base import Policy, PolicyError
@@ -41,7 +42,7 @@ def load_checkpoint(folder: Path) -> tuple[dict, CAE, StepLSTM, Scaler]:
     from safetensors.torch import load_file
 
     folder = Path(folder)
-    meta_path, weights_path = folder / "config.json", folder / "model.safetensors"
+    meta_path, weights_path = (folder / name for name in CHECKPOINT_FILES)
     for path in (meta_path, weights_path):
         if not path.is_file():
             raise CheckpointError(
@@ -85,24 +86,35 @@ def load_checkpoint(folder: Path) -> tuple[dict, CAE, StepLSTM, Scaler]:
     return meta, cae, lstm, scaler
 
 
-_LOADED: dict[tuple[str, int, int], tuple[dict, CAE, StepLSTM, Scaler]] = {}
+MAX_LOADED_CHECKPOINTS = 4
+"""Checkpoint folders a process keeps loaded at once (a replica serving runs of several models)."""
+_LOADED: OrderedDict[str, tuple[tuple[int, int], tuple[dict, CAE, StepLSTM, Scaler]]] = OrderedDict()
 
 
 def _shared_checkpoint(folder: Path) -> tuple[dict, CAE, StepLSTM, Scaler]:
-    """One loaded copy per checkpoint folder and file versions: a replica binds many trials, and the
-    nets are only read (eval mode, no grad); each policy keeps its own recurrent state."""
+    """One loaded copy per checkpoint folder (the newest file versions; the least recently used of
+    more than :data:`MAX_LOADED_CHECKPOINTS` folders is let go): a replica binds many trials, and
+    the nets are only read (eval mode, no grad); each policy keeps its own recurrent state."""
     try:
-        key = (
-            str(folder.resolve()),
-            (folder / "config.json").stat().st_mtime_ns,
-            (folder / "model.safetensors").stat().st_mtime_ns,
+        key = str(folder.resolve())
+        version = (
+            (folder / CHECKPOINT_FILES[0]).stat().st_mtime_ns,
+            (folder / CHECKPOINT_FILES[1]).stat().st_mtime_ns,
         )
     except OSError:
         return load_checkpoint(folder)  # names what is missing
-    if key not in _LOADED:
-        _LOADED.clear()
-        _LOADED[key] = load_checkpoint(folder)
-    return _LOADED[key]
+    held = _LOADED.get(key)
+    if held is None or held[0] != version:
+        _LOADED[key] = (version, load_checkpoint(folder))  # a failed load caches nothing
+    _LOADED.move_to_end(key)
+    while len(_LOADED) > MAX_LOADED_CHECKPOINTS:
+        _LOADED.popitem(last=False)
+    return _LOADED[key][1]
+
+
+def loaded_checkpoints() -> list[str]:
+    """The checkpoint folders this process holds loaded, least recently used first."""
+    return list(_LOADED)
 
 
 class CaeLstmPolicy(Policy):

@@ -27,10 +27,13 @@ The knotlab policy service: one scalable replica.
 
 It announces itself on the bus (liveliness token knot/svc/policy/<id>, info queryable with its
 load and capacity) and serves knot/policy/<id>/open (a TrialSpec binds a trial to a fresh policy:
-spec.policy names it, default expert) and knot/policy/<id>/close ({"trial_id": ...}). For each
+spec.policy names it, default expert; spec.model names a cae-lstm checkpoint folder under
+KNOTLAB_MODELS_ROOT, else KNOTLAB_MODEL_DIR is used; each folder is loaded once and shared) and
+knot/policy/<id>/close ({"trial_id": ...}). For each
 observation of a bound trial (knot/trial/<tid>/obs) it publishes the command on
-knot/trial/<tid>/cmd and its latency on knot/trial/<tid>/policy. Policies: expert, handcrafted
-(cae-lstm comes with the learned model)."""
+knot/trial/<tid>/cmd and its latency on knot/trial/<tid>/policy. Policies: expert, handcrafted,
+cae-lstm. A trial whose policy or model cannot be built is refused with the reason; the replica
+goes on serving."""
 
 
 @dataclass
@@ -74,11 +77,24 @@ class PolicyReplica:
             return {"error": f"trial {spec.trial_id} is already bound here"}
         if len(self.trials) >= self.capacity:
             return {"error": f"busy: {len(self.trials)}/{self.capacity} trials"}
+        name = spec.policy or "expert"
+        settings = self.rt.settings
+        # a trial that names its model gets that checkpoint folder; one that names none, the replica's
+        model_dir = settings.models_root / spec.model if spec.model else settings.model_dir
         try:
-            policy = make_policy(spec.policy or "expert", self.rt.settings.model_dir)
-        except PolicyError as exc:
-            return {"error": str(exc)}
-        policy.reset(spec)
+            policy = make_policy(name, model_dir)
+            policy.reset(spec)
+        except Exception as exc:  # a checkpoint that cannot be loaded ends this trial, not the replica
+            what = f"policy {name}" + (f", model {spec.model!r}" if spec.model else "")
+            if isinstance(exc, PolicyError):
+                self.rt.log.warning(
+                    "trial refused", trial=spec.trial_id, model_dir=str(model_dir), error=str(exc)
+                )
+            else:  # an unexpected failure gets its traceback
+                self.rt.log.error(
+                    "trial refused", exc_info=True, trial=spec.trial_id, model_dir=str(model_dir)
+                )
+            return {"error": f"{what}: {exc}"}
         keys, tid = self.bus.keys, spec.trial_id
         self.trials[tid] = Binding(
             spec,
@@ -88,7 +104,7 @@ class PolicyReplica:
             self.bus.subscribe_fifo(keys.trial(tid, "result"), 4),
         )
         self.rt.load = len(self.trials)
-        self.rt.log.info("trial bound", trial=tid, policy=policy.name)
+        self.rt.log.info("trial bound", trial=tid, policy=policy.name, model_id=policy.model_id)
         return {"trial_id": tid, "policy": policy.name, "model_id": policy.model_id}
 
     def _unbind(self, tid: str) -> bool:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,10 +26,12 @@ Today it subscribes to every trial stream (<ns>/trial/**: obs, cmd, state, polic
 and writes one MCAP file per trial under KNOTLAB_DATA/episodes/ (<UTC start>_<trial id>.mcap, zstd
 chunks flushed every second, spec/model/result/status in metadata). A trial's file is finished when
 its Result arrives, or marked incomplete after an idle timeout or on SIGTERM. The sim announces a
-trial by publishing its TrialSpec on <ns>/trial/<tid>/event. With KNOTLAB_FOXGLOVE_PORT set (8765
-is the documented port) it also serves the running trials on a Foxglove WebSocket on 127.0.0.1.
-It announces itself on the bus (liveliness token <ns>/svc/recorder/<id>, info queryable) and stops
-cleanly on SIGTERM/SIGINT. See docs/recorder.md."""
+trial by publishing its TrialSpec on <ns>/trial/<tid>/event; a trial whose spec says record false
+gets no file. The queryable <ns>/recorder/<id>/episode answers {"trial_id": ...} with the trial's
+file and whether it is closed yet (the controller asks it before it calls a run finished). With
+KNOTLAB_FOXGLOVE_PORT set (8765 is the documented port) it also serves the running trials on a
+Foxglove WebSocket on 127.0.0.1. It announces itself on the bus (liveliness token
+<ns>/svc/recorder/<id>, info queryable) and stops cleanly on SIGTERM/SIGINT. See docs/recorder.md."""
 
 IDLE_TIMEOUT_S = 30.0
 """A trial that has sent nothing for this long is finished and marked incomplete."""
@@ -35,6 +39,10 @@ RESULT_GRACE_S = 0.5
 """After a Result, wait this long for stragglers from other publishers (the policy's last step)."""
 LATE_WINDOW_S = 10.0
 """Messages of a finished trial within this window are dropped as late, not opened as a new file."""
+REMEMBER_CLOSED = 10_000
+"""Closed episodes whose file names the episode queryable still reports (the newest ones)."""
+SINCE_SLACK_NS = 1_000_000_000
+"""An episode opened this long before the asker's ``since_ns`` still counts (clocks of two hosts)."""
 _TICK_S = 0.1
 _FIFO_CAPACITY = 2048
 _EXPECT: dict[str, tuple[type, ...]] = {
@@ -51,6 +59,7 @@ _EXPECT: dict[str, tuple[type, ...]] = {
 class _Trial:
     writer: EpisodeWriter
     last_msg: float
+    opened_ns: int
     finish_at: float | None = None
 
 
@@ -66,6 +75,7 @@ class Recorder:
         flush_interval_s: float = FLUSH_INTERVAL_S,
         result_grace_s: float = RESULT_GRACE_S,
         live: Any = None,
+        sid: str = "",
     ):
         self.bus = bus
         self.folder = folder
@@ -76,9 +86,17 @@ class Recorder:
         self.live = live
         self.trials: dict[str, _Trial] = {}
         self.finished: dict[str, float] = {}  # trial id -> when (monotonic), for the late window
+        # trial id -> its newest closed file (name, status, reason, opened_ns), for the episode queryable
+        self.closed: OrderedDict[str, dict[str, Any]] = OrderedDict()
+        self.skipped: dict[str, float] = {}  # trial id -> last message (monotonic) of a record-false trial
         self.episodes_written = 0
         self.frames_written = 0
+        self.trials_not_recorded = 0
         self._sub = bus.subscribe_fifo(bus.keys.all_trials("**"), capacity=_FIFO_CAPACITY)
+        self._episode_key = bus.keys.recorder_episode(sid) if sid else ""
+        self._queries = (
+            bus.session.declare_queryable(self._episode_key, zenoh.handlers.FifoChannel(64)) if sid else None
+        )
 
     def info(self) -> dict[str, Any]:
         """What the recorder adds to its ``info`` reply (called from the info thread: copies only)."""
@@ -87,6 +105,7 @@ class Recorder:
             "episodes_dir": str(self.folder),
             "recording": sorted(tid for tid, _ in open_trials),
             "episodes_written": self.episodes_written,
+            "trials_not_recorded": self.trials_not_recorded,
             "frames_written": self.frames_written + sum(t.writer.frames for _, t in open_trials),
             "live_url": self.live.url if self.live else "",
         }
@@ -103,6 +122,7 @@ class Recorder:
                 self.handle(sample)
             else:
                 time.sleep(0.002)
+            self.serve_queries()
             now = time.monotonic()
             if now >= next_tick:
                 self.tick(now)
@@ -136,6 +156,14 @@ class Recorder:
             self.bus.drops.drop("trial_mismatch", key, msg.trial_id)
             return
         now = time.monotonic()
+        if isinstance(msg, TrialSpec) and not msg.record:
+            self._not_recording(tid, now)
+            return
+        if tid in self.skipped:
+            if not isinstance(msg, TrialSpec):  # the rest of a trial that asked for no file
+                self.skipped[tid] = now
+                return
+            del self.skipped[tid]  # the trial id starts again, to be recorded this time
         trial = self.trials.get(tid)
         if trial is None:
             done_at = self.finished.get(tid)
@@ -164,11 +192,30 @@ class Recorder:
         if isinstance(msg, Result):
             trial.finish_at = now + self.result_grace_s
 
+    def _not_recording(self, tid: str, now: float) -> None:
+        """A TrialSpec that says ``record: false``: no file for this trial (what came before it is
+        dropped, an earlier run of the same trial id keeps its file)."""
+        trial = self.trials.get(tid)
+        if trial is not None:
+            if trial.writer.spec is not None:
+                self._finish(tid, "superseded by a new TrialSpec")
+            else:  # messages that came before this trial's own spec: part of it, not kept
+                self.trials.pop(tid)
+                trial.writer.abandon()
+                trial.writer.path.unlink(missing_ok=True)
+                if self.live:
+                    self.live.close_trial(tid)
+        if tid not in self.skipped:
+            self.trials_not_recorded += 1
+            self.log.info("not recording", trial=tid, reason="its spec says record false")
+        self.skipped[tid] = now
+        self.finished.pop(tid, None)
+
     def _open(self, tid: str, now: float) -> _Trial:
         mirror = self.live.sink(tid) if self.live else None
         writer = EpisodeWriter.create(self.folder, tid, flush_interval_s=self.flush_interval_s, mirror=mirror)
         self.log.info("recording", trial=tid, file=writer.path.name)
-        trial = _Trial(writer, now)
+        trial = _Trial(writer, now, time.time_ns())
         self.trials[tid] = trial
         self.finished.pop(tid, None)
         return trial
@@ -185,6 +232,9 @@ class Recorder:
         for tid, at in list(self.finished.items()):
             if now - at >= LATE_WINDOW_S:
                 del self.finished[tid]
+        for tid, at in list(self.skipped.items()):
+            if now - at >= self.idle_timeout_s:
+                del self.skipped[tid]
 
     def _finish(self, tid: str, reason: str) -> None:
         trial = self.trials.pop(tid)
@@ -195,6 +245,15 @@ class Recorder:
             self.log.error("episode not finished", trial=tid, file=w.path.name, error=str(exc))
             path = w.path
         self.finished[tid] = time.monotonic()
+        self.closed[tid] = {
+            "file": path.name,
+            "status": "complete" if w.result is not None and w.finished else "incomplete",
+            "reason": reason,
+            "opened_ns": trial.opened_ns,
+        }
+        self.closed.move_to_end(tid)
+        while len(self.closed) > REMEMBER_CLOSED:
+            self.closed.popitem(last=False)
         self.episodes_written += 1
         self.frames_written += w.frames
         if self.live:
@@ -211,6 +270,51 @@ class Recorder:
             step_gaps=w.step_gaps,
             success=result.success if result else "",
         )
+
+    # -- the episode queryable ------------------------------------------------------------------
+    def serve_queries(self) -> None:
+        """Answer what has come in on ``<ns>/recorder/<id>/episode`` (in the loop's own thread)."""
+        if self._queries is None:
+            return
+        while (query := self._queries.try_recv()) is not None:
+            try:
+                body = self._episode_query(query.payload.to_bytes() if query.payload is not None else b"")
+                query.reply(self._episode_key, json.dumps(body).encode())
+            except zenoh.ZError as exc:
+                self.log.warning("episode reply failed", error=str(exc))
+            finally:
+                query.drop()
+
+    def _episode_query(self, payload: bytes) -> dict[str, Any]:
+        try:
+            ask = json.loads(payload)
+            tid, since_ns, close = str(ask["trial_id"]), int(ask.get("since_ns", 0)), bool(ask.get("close"))
+        except (ValueError, KeyError, TypeError):
+            return {"error": 'episode needs {"trial_id": ..., "since_ns": ..., "close": ...}'}
+        return self.episode(tid, since_ns, close)
+
+    def episode(self, tid: str, since_ns: int = 0, close: bool = False) -> dict[str, Any]:
+        """What this recorder has of trial ``tid``'s run that began at ``since_ns`` (wall clock; an
+        older file of the same trial id is another run of it): ``state`` is ``open`` (with ``file``),
+        ``closed`` (``file``, ``status``, ``reason``), ``not_recorded`` (its spec said record false)
+        or ``unknown``. ``close`` finishes an open file now (the trial ended without a Result: no
+        more is coming), after writing what is already queued."""
+        oldest_ns = since_ns - SINCE_SLACK_NS
+        if close:
+            self.drain()
+        trial = self.trials.get(tid)
+        if trial is not None and trial.opened_ns >= oldest_ns:
+            if not close:
+                return {"trial_id": tid, "state": "open", "file": trial.writer.path.name}
+            self._finish(
+                tid, "result" if trial.writer.result is not None else "the trial ended without a result"
+            )
+        done = self.closed.get(tid)
+        if done is not None and done["opened_ns"] >= oldest_ns:
+            return {"trial_id": tid, "state": "closed", **done}
+        if tid in self.skipped:
+            return {"trial_id": tid, "state": "not_recorded"}
+        return {"trial_id": tid, "state": "unknown"}
 
     def close(self, reason: str) -> None:
         """Finish every open file (a trial without its Result is marked incomplete)."""
@@ -257,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = settings_or_exit()
     holder: dict[str, Recorder] = {}
     with ServiceRuntime(
-        "recorder", settings, info_extra=lambda: holder["r"].info() if "r" in holder else {}
+        "recorder", settings, info_extra=lambda: holder["r"].info() if "r" in holder else {}, announce=False
     ) as rt:
         live = _start_live(settings, rt.log)
         try:
@@ -268,8 +372,10 @@ def main(argv: list[str] | None = None) -> int:
                 idle_timeout_s=args.idle_timeout_s,
                 flush_interval_s=args.flush_interval_s,
                 live=live,
+                sid=rt.sid,
             )
             holder["r"] = recorder
+            rt.announce()  # once its subscriber and queryable are declared
             rt.log.info("recorder up", episodes=str(recorder.folder))
             recorder.run(rt.stopping, rt)
         finally:
