@@ -11,7 +11,8 @@ shipped expert plays the trial and the world's judge decides. One JSON line per 
 a run resumes and variants pile up in one file): the settings, the verdict, the bights as the hands
 held the rope and after the tug, the right's grasps from the sim's events, the expert's log.
 ``--scene NAME=VALUE`` replaces a number of the world's ``SceneGeometry`` (bow_arch_m,
-bow_left_tail_m, ...) the same way. ``--summary`` prints bows per setting and commit (each row keeps the commit that played it). A development tool: seeds below 20000 are refused (100-119
+bow_left_tail_m, ...) the same way, and ``--steps FIELD=N`` a step count of ``motions.BOW_STEPS``
+(right_level, apart, ...: a shorter trial). ``--summary`` prints bows per setting and commit (each row keeps the commit that played it). A development tool: seeds below 20000 are refused (100-119
 and 1000-1019 are evaluation seeds), and what it finds is written into docs/motions.md.
 """
 
@@ -54,6 +55,25 @@ def _settings(pairs: list[str]) -> dict[str, float]:
     return out
 
 
+def _steps(pairs: list[str]) -> dict[str, int]:
+    from dataclasses import fields
+
+    from knotlab.policy import motions as mo
+
+    names = [f.name for f in fields(mo.BowSteps)]
+    out: dict[str, int] = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or name not in names or not value.isdigit():
+            raise SystemExit(f"bow_variants: --steps {pair!r}: expected FIELD=N with FIELD one of {names}")
+        out[name] = int(value)
+    try:
+        replace(mo.BOW_STEPS, **out)  # BowSteps checks the counts: a move needs at least one step
+    except ValueError as exc:
+        raise SystemExit(f"bow_variants: --steps: {exc}") from None
+    return out
+
+
 def _scene(pairs: list[str]) -> dict[str, float]:
     from knotlab.sim.scenario import SceneGeometry
 
@@ -76,11 +96,12 @@ def _scene(pairs: list[str]) -> dict[str, float]:
 _SCENE: dict[str, float] = {}
 
 
-def _init(settings: dict[str, float], scene: dict[str, float]) -> None:
+def _init(settings: dict[str, float], scene: dict[str, float], steps: dict[str, int]) -> None:
     from knotlab.policy import motions as mo
 
     for name, value in settings.items():
         setattr(mo, name, value)
+    mo.BOW_STEPS = replace(mo.BOW_STEPS, **steps)  # the expert reads it when it is made
     _SCENE.update(scene)
 
 
@@ -114,6 +135,7 @@ def _trial(seed: int) -> dict:
         "log": policy.log,
         "held_back": policy.held_back,
         "wall_s": round(time.perf_counter() - t0, 1),
+        "control_steps": res.steps,
     }
 
 
@@ -135,6 +157,7 @@ def main(argv: list[str]) -> None:
     ap.add_argument(
         "--scene", action="append", default=[], metavar="NAME=VALUE", help="a SceneGeometry number"
     )
+    ap.add_argument("--steps", action="append", default=[], metavar="FIELD=N", help="a BowSteps step count")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("data/search/bow.jsonl"))
     ap.add_argument("--summary", type=Path, help="print bows per setting of this file and stop")
@@ -144,7 +167,12 @@ def main(argv: list[str]) -> None:
         return
     if not a.seeds:
         ap.error("--seeds is required")
-    settings = {**_settings(a.set), **{f"scene.{k}": v for k, v in _scene(a.scene).items()}}
+    steps = _steps(a.steps)
+    settings = {
+        **_settings(a.set),
+        **{f"scene.{k}": v for k, v in _scene(a.scene).items()},
+        **{f"steps.{k}": v for k, v in steps.items()},
+    }
     # the rows say which code played them: "the shipped settings" change from commit to commit
     here = Path(__file__).resolve().parent
     commit = subprocess.run(
@@ -152,16 +180,19 @@ def main(argv: list[str]) -> None:
     ).stdout.strip()
     a.out.parent.mkdir(parents=True, exist_ok=True)
     bows = 0
-    motions = {k: v for k, v in settings.items() if not k.startswith("scene.")}
+    motions = {k: v for k, v in settings.items() if "." not in k}
     scene = {k[len("scene.") :]: v for k, v in settings.items() if k.startswith("scene.")}
-    with mp.get_context("spawn").Pool(a.workers, _init, (motions, scene)) as pool, a.out.open("a") as f:
+    with (
+        mp.get_context("spawn").Pool(a.workers, _init, (motions, scene, steps)) as pool,
+        a.out.open("a") as f,
+    ):
         for i, row in enumerate(pool.imap(_trial, a.seeds), 1):
             row["settings"], row["commit"] = settings, commit
             f.write(json.dumps(row) + "\n")
             f.flush()
             bows += row["success"]
             print(
-                f"[{i}/{len(a.seeds)}] seed {row['seed']}: {row['knot']} ({row['wall_s']} s) {row['log'][-1:]}",
+                f"[{i}/{len(a.seeds)}] seed {row['seed']}: {row['knot']} ({row['wall_s']} s, {row['control_steps']} steps) {row['log'][-1:]}",
                 flush=True,
             )
     print(f"bows {bows} of {len(a.seeds)} with {settings or 'the shipped settings'} (code {commit})")

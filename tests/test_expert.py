@@ -346,7 +346,8 @@ def test_the_action_2_grasp_takes_the_strand_below_the_knot(overhand_runs):
 
 
 #: development seeds on which the expert's bowknot (the proximity grasp) was judged a bow on the
-#: reference machine (session 14, docs/motions.md "The bowknot's proximity grasp"); picked to keep a
+#: reference machine (session 14, docs/motions.md "The bowknot's proximity grasp"; again with the
+#: left's 5 cm rise, session 15: `scripts/bow_variants.py --seeds 20000,20005`); picked to keep a
 #: real success in the suite
 BOW_SEEDS = (20000, 20005)
 

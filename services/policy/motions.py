@@ -467,8 +467,8 @@ BOW_RIGHT_WITHDRAW_DY_M = -0.05
 BOW_LEFT_APART_M = 0.06
 #: how far the left rises while the right carries its turn in behind the left tail: it pulls the
 #: right tail's arch taut, so the arch's leg rising to the left's fingertips does not sag onto the
-#: left tail where the right closes (docs/motions.md, "The left rises during the approach": 27 of
-#: 28 development seeds 20041-20068 bowed with it, against 14 of 18 on 20020-20037 without)
+#: left tail where the right closes (docs/motions.md, "The left rises during the approach": 29 of
+#: 30 development seeds 20041-20070 bowed with it, against 14 of 18 on 20020-20037 without)
 BOW_LEFT_LIFT_M = 0.05
 BOW_RIGHT_APART_Y_M = -0.20
 #: the left tail's link nearest BOW_GRAB_Z_M in the nominal state (TrialSpec(randomise=False): the
