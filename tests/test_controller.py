@@ -180,6 +180,8 @@ def test_the_dashboard_shows_services_runs_and_tables_in_a_real_browser(stack: S
     assert "Table II" in dom and "expert" in dom and "red-blue" in dom
     assert dom.count("<td>sim</td>") == 2 and "<td>policy</td>" in dom
     assert 'class="run"' in dom and "0.0% (0/" in dom and 'id="rates"' in dom
+    # the run form offers what POST /runs takes: a learned policy's model and the record switch
+    assert 'name="model"' in dom and 'name="record"' in dom
 
 
 def test_the_live_camera_of_a_running_trial_is_served_as_png(stack: Stack) -> None:
