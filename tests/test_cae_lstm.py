@@ -89,6 +89,26 @@ def test_the_scaler_maps_the_data_range_into_minus_one_to_one() -> None:
     assert np.abs(wide.scale(data)[:, 0]).max() < 1.0
 
 
+def test_the_cae_reads_a_frame_the_same_to_the_last_bit_whatever_its_memory_layout() -> None:
+    # a replica gets its frames decoded from the bus, a worker in process straight from the world:
+    # one frame in two memory layouts must give bit-equal features, or the two paths' commands part
+    # (by 2.5e-7 rad at the first step, session 15) and the rope's chaos turns that into other verdicts
+    from knotlab.policy.cae_lstm_model import images_to_tensor
+
+    torch.manual_seed(0)
+    cae = CAE(CONFIGS["small"]).eval()
+    image = np.random.default_rng(0).integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    one = image[None]  # as the policy batches its observation: numpy gives the new axis stride 0
+    planar = np.ascontiguousarray(image.transpose(2, 0, 1)).transpose(1, 2, 0)[None]  # copied by np.require
+    rgba = np.zeros((1, 128, 128, 4), np.uint8)
+    rgba[..., :3] = image  # an RGBA buffer's RGB view, as a renderer hands it over
+    with torch.no_grad():
+        ref = cae.encode(images_to_tensor(one))
+        for other in (planar, rgba[..., :3], one.copy()):
+            assert np.array_equal(images_to_tensor(other).numpy(), images_to_tensor(one).numpy())
+            assert torch.equal(cae.encode(images_to_tensor(other)), ref)
+
+
 def test_training_lowers_both_losses_and_writes_a_self_describing_checkpoint(demos, model) -> None:
     out, meta = model
     t = meta["training"]

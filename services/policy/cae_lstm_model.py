@@ -161,5 +161,10 @@ class Scaler:
 
 def images_to_tensor(images: np.ndarray) -> torch.Tensor:
     """(N, 128, 128, 3) uint8 -> (N, 3, 128, 128) float in [0, 1]."""
-    # np.require copies only an array torch cannot share (read-only decoded frames, strided views)
-    return torch.from_numpy(np.require(images, np.uint8, ["C", "W"])).permute(0, 3, 1, 2).float().div_(255.0)
+    # np.require copies only an array torch cannot share (read-only decoded frames, strided views);
+    # .contiguous(): always plain NCHW memory, so the convolutions take one code path whatever the
+    # frame's strides (a batch axis of one has stride 0 from ``image[None]`` and 49152 from a copy,
+    # and torch then keeps the permuted tensor channels-last or not; the two round differently in
+    # float32: the replica's and the in-process commands were 2.5e-7 rad apart on one frame)
+    tensor = torch.from_numpy(np.require(images, np.uint8, ["C", "W"])).permute(0, 3, 1, 2)
+    return tensor.float().contiguous().div_(255.0)
