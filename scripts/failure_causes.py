@@ -19,7 +19,10 @@ and made no grasp after it, the paper's main failure ("-" where no record has su
 events recorded, or session 8's overhand, whose right keeps the rope it holds from the start; the
 bowknot's right holds nothing before action 2, so there a missed grasp is no grasp made in it);
 and for the bowknot "wrong strand", the trials in which the right's action-2 grasp took a link
-that is not the left tail's (``motions.BOW_TAIL_LINKS``): the right tail's bight, its own turn.
+that is not the left tail's (``motions.BOW_TAIL_LINKS``): the right tail's bight, its own turn;
+and "misses recovered", of the trials in which the right closed on nothing and opened again (the
+world's ``grasp missed`` event, written since session 16, for every policy), those in which it then
+made a grasp ("r/m").
 
 Prints one Markdown row per file.
 """
@@ -115,6 +118,19 @@ def wrong_strand(record: dict) -> bool | None:
     )
 
 
+def recovery(record: dict) -> str | None:
+    """'recovered' when the right missed a grasp (closed on nothing and opened again) and made one
+    after it, 'unrecovered' when it made none after its last miss, None without a miss or events."""
+    events = [
+        e for e in record.get("events") or [] if e["kind"] == "grasp" and e["detail"].get("side") == "right"
+    ]
+    misses = [e["step"] for e in events if e["name"] == "missed"]
+    if not misses:
+        return None
+    made = any(e["name"] == "made" and e["step"] >= misses[0] for e in events)
+    return "recovered" if made else "unrecovered"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("records", nargs="+", type=Path, help="JSON lists written by knotlab eval --out")
@@ -128,8 +144,12 @@ def main() -> None:
         if not isinstance(records, list):
             raise SystemExit(f"{path}: expected a JSON list of trial records (knotlab eval --out)")
         loaded.append((path, records))
-    print("| records | knotted | " + " | ".join(CLASSES) + " | action-2 grasp missed | wrong strand |")
-    print("| --- | --- | " + " | ".join("---" for _ in CLASSES) + " | --- | --- |")
+    print(
+        "| records | knotted | "
+        + " | ".join(CLASSES)
+        + " | action-2 grasp missed | wrong strand | misses recovered |"
+    )
+    print("| --- | --- | " + " | ".join("---" for _ in CLASSES) + " | --- | --- | --- |")
     for path, records in loaded:
         wins = sum(bool(r.get("success")) for r in records)
         counts = Counter(cause(r) for r in records if not r.get("success"))
@@ -138,7 +158,10 @@ def main() -> None:
         missed = "-" if all(g is None for g in grasps) else str(grasps.count("missed"))
         wrong = [wrong_strand(r) for r in records]
         wrong_cell = "-" if all(w is None for w in wrong) else str(sum(bool(w) for w in wrong))
-        print(f"| {path.name} | {wins}/{len(records)} | {cells} | {missed} | {wrong_cell} |")
+        rec = [recovery(r) for r in records]
+        tried = sum(r is not None for r in rec)
+        rec_cell = "-" if not any(r.get("events") for r in records) else f"{rec.count('recovered')}/{tried}"
+        print(f"| {path.name} | {wins}/{len(records)} | {cells} | {missed} | {wrong_cell} | {rec_cell} |")
 
 
 if __name__ == "__main__":

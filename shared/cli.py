@@ -460,9 +460,26 @@ def collect(
     model: Annotated[
         Path | None, typer.Option(help="checkpoint directory for a learned demonstrator")
     ] = None,
+    miss_m: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="recovery demonstrations: the expert aims action 2's first approach this far (m) "
+            "beside the strand, misses, and re-approaches",
+        ),
+    ] = 0.0,
+    noise_rad: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="perturbed demonstrations: Gaussian noise of this std (rad) on the expert's arm "
+            "joint targets, corrected at the next step",
+        ),
+    ] = 0.0,
 ) -> None:
     """Record demonstrations as MCAP episodes (in-process, no stack needed) and keep the successful ones."""
     from knotlab.evaluate import run_collect
+    from knotlab.policy.base import Perturbation
 
     _settings()
     template = replace(_spec_from_options(knot, rope, pattern, seed, None), max_steps=max_steps)
@@ -476,7 +493,17 @@ def collect(
 
         try:
             report = run_collect(
-                template, policy, out, trials, keep, max_attempts, seed, model, workers, tick
+                template,
+                policy,
+                out,
+                trials,
+                keep,
+                max_attempts,
+                seed,
+                model,
+                workers,
+                tick,
+                Perturbation(miss_m, noise_rad),
             )
         except ValueError as exc:
             typer.echo(f"knotlab collect: {exc}", err=True)
@@ -510,6 +537,18 @@ def train(
     lstm_epochs: Annotated[int, typer.Option(min=1, help="LSTM epochs (the paper: 20000)")] = 20000,
     keep: Annotated[str, typer.Option(help="success (the paper: only successful runs) or all")] = "success",
     seed: Annotated[int, typer.Option(help="training seed")] = 0,
+    input_noise: Annotated[
+        float | None,
+        typer.Option(min=0.0, help="std of the Gaussian noise on the LSTM's scaled inputs (default 0.02)"),
+    ] = None,
+    joint_weight: Annotated[
+        float,
+        typer.Option(help="weight of the joints' and proximity's errors in the LSTM loss (the paper: 1)"),
+    ] = 1.0,
+    cae_from: Annotated[
+        Path | None,
+        typer.Option(help="take the trained CAE of this checkpoint folder and train only the LSTM"),
+    ] = None,
 ) -> None:
     """Train the paper's CAE-LSTM on recorded episodes: the CAE on the images, then the LSTM on
     the image features, joints and proximity, each scaled to -1..1; writes a checkpoint the cae-lstm policy loads."""
@@ -519,7 +558,14 @@ def train(
     _settings()
     try:
         settings = TrainSettings(
-            config=config, cae_epochs=cae_epochs, lstm_epochs=lstm_epochs, keep=keep, seed=seed
+            config=config,
+            cae_epochs=cae_epochs,
+            lstm_epochs=lstm_epochs,
+            keep=keep,
+            seed=seed,
+            **({} if input_noise is None else {"input_noise": input_noise}),
+            joint_weight=joint_weight,
+            cae_from=None if cae_from is None else str(cae_from),
         )
     except TrainingError as exc:
         typer.echo(f"knotlab train: {exc}", err=True)

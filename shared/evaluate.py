@@ -16,9 +16,12 @@ import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from knotlab.messages import TrialSpec
+
+if TYPE_CHECKING:
+    from knotlab.policy.base import Perturbation
 
 DEMO_SEED_MIN = 20000
 
@@ -38,12 +41,12 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(policy_name: str, model_dir: str | None) -> None:
+def _init_worker(policy_name: str, model_dir: str | None, perturb: Perturbation | None = None) -> None:
     from knotlab.policy.base import make_policy
     from knotlab.sim.world import World
 
     _WORKER["world"] = World()
-    _WORKER["policy"] = make_policy(policy_name, Path(model_dir) if model_dir else None)
+    _WORKER["policy"] = make_policy(policy_name, Path(model_dir) if model_dir else None, perturb)
 
 
 def _eval_one(spec: TrialSpec) -> dict[str, Any]:
@@ -69,12 +72,15 @@ def _collect_one(job: tuple[TrialSpec, str]) -> tuple[int, str, bool]:
 class Runner:
     """Runs jobs in order in this process (``workers`` <= 1) or in a pool of worker processes."""
 
-    def __init__(self, policy: str, model_dir: Path | None, workers: int):
+    def __init__(
+        self, policy: str, model_dir: Path | None, workers: int, perturb: Perturbation | None = None
+    ):
         from knotlab.policy.base import make_policy
 
-        args = (policy, str(model_dir) if model_dir else None)
+        args = (policy, str(model_dir) if model_dir else None, perturb)
         self._pool = None
-        make_policy(policy, model_dir)  # a bad name or checkpoint fails here, once, not in every worker
+        # a bad name or checkpoint fails here, once, not in every worker
+        make_policy(policy, model_dir, perturb)
         if workers <= 1:
             _init_worker(*args)
         else:
@@ -198,12 +204,14 @@ def run_collect(
     model_dir: Path | None = None,
     workers: int = 1,
     progress: Callable[[int, bool, bool], None] = lambda s, ok, kept: None,
+    perturb: Perturbation | None = None,
 ) -> CollectReport:
     """Record trials into the dataset folder ``out`` until ``trials`` episodes are kept.
 
     ``keep`` is ``success`` (the paper kept only successful runs) or ``all``. At most
     ``max_attempts`` trials (default 3x ``trials``) are run, seeds ``seed, seed+1, ...``. A
-    non-empty ``out`` is appended to, never overwritten.
+    non-empty ``out`` is appended to, never overwritten. ``perturb``: the expert's
+    demonstrations disturbed on purpose (a missed first grasp, noise on the arm targets).
     """
     from knotlab.recorder.dataset import Dataset
 
@@ -221,7 +229,7 @@ def run_collect(
     staging.mkdir(exist_ok=True)
     kept, attempts, successes, files = 0, 0, 0, []
     next_seed = seed
-    with Runner(policy, model_dir, workers) as runner:
+    with Runner(policy, model_dir, workers, perturb) as runner:
         while kept < trials and attempts < max_attempts:
             batch = []
             # a batch no larger than what can still be kept, so that no extra trial is wasted

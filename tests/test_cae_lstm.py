@@ -178,12 +178,46 @@ def test_bad_checkpoints_and_data_are_refused_by_name(demos, model, tmp_path) ->
     with pytest.raises(CheckpointError, match="does not fit its config.json"):
         load_checkpoint(broken)
 
+    # the joints in another order than the world's, or no order kept at all: refused by name
+    layout = meta["layout"]
+    swapped = [layout["joint_names"][1], layout["joint_names"][0], *layout["joint_names"][2:]]
+    (broken / "config.json").write_text(json.dumps({**meta, "layout": {**layout, "joint_names": swapped}}))
+    with pytest.raises(
+        CheckpointError, match="joint order is not the world's .joint 0 is 'left_shoulder_lift'"
+    ):
+        load_checkpoint(broken)
+    (broken / "config.json").write_text(json.dumps({**meta, "layout": {**layout, "joint_names": None}}))
+    with pytest.raises(CheckpointError, match="names no joint order"):
+        load_checkpoint(broken)
+
     with pytest.raises(TrainingError, match="no successful complete episodes"):
         load_episodes(demos, "success")  # the expert's short runs did not knot
     with pytest.raises(TrainingError, match="not a folder"):
         load_episodes(tmp_path / "nothing", "all")
     with pytest.raises(TrainingError, match="config"):
         TrainSettings(config="huge")
+
+
+def test_an_lstm_can_be_trained_on_another_checkpoints_cae(demos, model, tmp_path) -> None:
+    # cae_from: the CAE taken bit for bit (only the LSTM is trained), its origin written down; a
+    # CAE of another config, or a folder that is no checkpoint, refused by name
+    out, meta = model
+    settings = TrainSettings(**{**QUICK.__dict__, "cae_from": str(out), "joint_weight": 3.0, "seed": 4})
+    reused = train(demos, tmp_path / "reused", settings)
+    _, cae_a, lstm_a, _ = load_checkpoint(out)
+    _, cae_b, lstm_b, _ = load_checkpoint(tmp_path / "reused")
+    for (name, a), b in zip(cae_a.state_dict().items(), cae_b.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+    assert not all(torch.equal(a, b) for a, b in zip(lstm_a.parameters(), lstm_b.parameters(), strict=True))
+    t = reused["training"]
+    assert t["cae_from_model_id"] == meta["model_id"] and t["joint_weight"] == 3.0
+    assert t["cae_loss"] == meta["training"]["cae_loss"]
+    with pytest.raises(TrainingError, match="cae_from: .* 'small' config"):
+        train(demos, tmp_path / "paper", TrainSettings(**{**settings.__dict__, "config": "paper"}))
+    with pytest.raises(TrainingError, match="cae_from: .*config.json is missing"):
+        train(demos, tmp_path / "none", TrainSettings(**{**settings.__dict__, "cae_from": str(tmp_path)}))
+    with pytest.raises(TrainingError, match="joint_weight"):
+        TrainSettings(joint_weight=0.0)
 
 
 def test_a_process_loads_each_checkpoint_folder_once_and_keeps_a_few(tmp_path) -> None:

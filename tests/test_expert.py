@@ -18,6 +18,7 @@ from knotlab import robot as rb
 from knotlab.inproc import run_trial
 from knotlab.messages import Command, Event, Observation, Result, State, TrialSpec
 from knotlab.policy import motions as mo
+from knotlab.policy.base import Perturbation, PolicyError, make_policy
 from knotlab.policy.expert import ExpertPolicy
 from knotlab.policy.handcrafted import HandcraftedPolicy
 from knotlab.sim.scenario import SceneGeometry
@@ -398,23 +399,28 @@ def test_the_bowknot_with_one_bight_not_passed_is_no_bow(world, bow_runs):
     assert not result.success and result.knot_found != "bow", result.reason
 
 
-def _drive_bow_expert(right_grasps: list[int], proximity_at_mm: float = 18.0, steps: int = 200):
+def _drive_bow_expert(
+    right_grasps: list[int],
+    proximity_at_mm: float = 18.0,
+    steps: int = 200,
+    expert: ExpertPolicy | None = None,
+):
     """The expert's bowknot fed synthetic observations: a still rope whose left tail runs from the
     left hand down over the box (links 10-40), the fingertip sensor answering 0.5 once the right
-    has crept ``proximity_at_mm``; each close of the right (in turn) holds the link of
+    has crept ``proximity_at_mm``; each close of the right (in turn, per close) holds the link of
     ``right_grasps`` (-1: nothing). Returns the expert, the segments' labels and the right's poses."""
-    expert = ExpertPolicy()
+    expert = expert or ExpertPolicy()
     expert.reset(TrialSpec("synthetic-bow", knot="bowknot", seed=0))
     rope = np.zeros((120, 3), dtype=np.float32)
     rope[:, :] = (0.45, 0.0, 0.71)
     rope[10:41] = np.linspace((0.44, 0.15, 1.0), (0.44, -0.04, 0.82), 31)
     q = mo.solve(*mo.start_poses("bowknot"), mo.HOOK_M, mo.HOOK_M, rb.HOME_Q)
-    labels, poses, closes, held = [], [], 0, -1
+    labels, poses, closes, held, label = [], [], 0, -1, ""
     for step in range(steps):
         seg = expert.player.segment if expert.player else None
-        label = seg.label if seg else ""
-        if label == "right_close" and held == -1:
-            held = right_grasps[min(closes, len(right_grasps) - 1)]
+        previous, label = label, seg.label if seg else ""
+        if label == "right_close" and previous != "right_close":
+            held = right_grasps[min(closes, len(right_grasps) - 1)]  # what this close takes
             closes += 1
         elif label in ("right_reopen", "right_back_off"):
             held = -1
@@ -445,6 +451,83 @@ def test_the_bowknot_grasp_creeps_along_the_inward_fingers_and_refuses_the_wrong
     assert step[1] == pytest.approx(mo.PROXIMITY_STEP_M, abs=1e-6) and abs(step[0]) < 1e-6
     # action 3 follows: both withdraw and draw apart, nothing opened before the end
     assert labels[-1] == "hold" and "withdraw" in labels and "apart" in labels
+
+
+def _creeps(labels: list[str], poses: list) -> list[list[np.ndarray]]:
+    """The right's positions in each run of creep steps, in order."""
+    runs: list[list[np.ndarray]] = []
+    for i, (label, pose) in enumerate(zip(labels, poses, strict=True)):
+        if label == "right_creep":
+            if i == 0 or labels[i - 1] != "right_creep":
+                runs.append([])
+            runs[-1].append(np.array(pose.pos))
+    return runs
+
+
+def test_a_recovery_demonstration_aims_its_first_grasp_beside_the_strand_then_true():
+    # miss_m: the first approach and creep go 5 cm beside the strand (square to the approach,
+    # level); the close takes nothing; the retry is aimed where the unperturbed expert aims
+    true_expert, true_labels, true_poses = _drive_bow_expert([-1, 25])
+    miss_expert, miss_labels, miss_poses = _drive_bow_expert([-1, 25], expert=ExpertPolicy(miss_m=0.05))
+    true_runs, miss_runs = _creeps(true_labels, true_poses), _creeps(miss_labels, miss_poses)
+    assert len(true_runs) == len(miss_runs) == 2 and miss_expert.right_retries == 1
+    offset = miss_runs[0][0] - true_runs[0][0]
+    assert np.linalg.norm(offset) == pytest.approx(0.05, abs=1e-6) and abs(offset[2]) < 1e-9
+    approach = true_runs[0][1] - true_runs[0][0]
+    assert abs(float(np.dot(offset, approach))) < 1e-9
+    np.testing.assert_allclose(miss_runs[1], true_runs[1], atol=1e-9)
+    assert miss_expert.log[-1] == "right holds link 25 after 1 retries"
+
+
+def test_a_recovery_demonstration_misses_its_first_grasp_and_takes_the_strand_after(world):
+    # real physics, the bowknot cut short after the retry: the world reads the miss from the
+    # fingers (closed on nothing, opened again) and the retry takes the left tail (session 16:
+    # seed 20000 missed at step 31 and took link 24 at step 46); a miss on every seed, a recovery
+    # on at least one asserted
+    recovered = []
+    for seed in BOW_SEEDS:
+        events: list = []
+        spec = TrialSpec(f"recovery-{seed}", knot="bowknot", seed=seed, max_steps=52)
+        run_trial(world, ExpertPolicy(miss_m=0.05), spec, events=events)
+        right = [e for e in events if e.kind == "grasp" and e.detail.get("side") == "right"]
+        misses = [e.step for e in right if e.name == "missed"]
+        assert misses, [(e.step, e.name) for e in right]
+        made = [e.detail["link"] for e in right if e.name == "made" and e.step > misses[0]]
+        recovered.append(bool(made) and made[0] < mo.BOW_TAIL_LINKS[1])
+    assert sum(recovered) >= 1, recovered
+
+
+def test_perturbed_demonstrations_are_refused_out_of_range_or_for_another_policy():
+    with pytest.raises(ValueError, match="miss_m"):
+        ExpertPolicy(miss_m=0.5)
+    with pytest.raises(ValueError, match="noise_rad"):
+        ExpertPolicy(noise_rad=-0.01)
+    with pytest.raises(PolicyError, match="handcrafted"):
+        make_policy("handcrafted", perturb=Perturbation(miss_m=0.05))
+    assert isinstance(make_policy("expert", perturb=Perturbation(miss_m=0.05)), ExpertPolicy)
+
+
+def test_arm_noise_knocks_the_arms_off_the_plan_and_back_and_leaves_the_grippers_alone():
+    # noise_rad: each target is the plan's plus fresh noise on the 12 arm joints (the plan itself
+    # is not moved, so the next target brings the arm back), the same for the same seed
+    spec = TrialSpec("noise", knot="overhand", pattern=1, seed=20000)
+    q0 = mo.solve(mo.START["left"], mo.START["right"], mo.HOOK_M, mo.CLOSED_M, rb.HOME_Q)
+
+    def targets(expert: ExpertPolicy) -> np.ndarray:
+        expert.reset(spec)
+        out = []
+        for step in range(6):
+            obs = Observation("noise", step, 0.2 * step, joints=q0, proximity=0.0)
+            out.append(expert.act(obs).targets)
+        return np.array(out)
+
+    plain, noisy = targets(ExpertPolicy()), targets(ExpertPolicy(noise_rad=0.02))
+    grippers = [rb.gripper_index(side) for side in rb.SIDES]
+    diff = noisy - plain
+    np.testing.assert_array_equal(diff[:, grippers], 0.0)
+    arm_diff = np.delete(diff, grippers, axis=1)
+    assert 0.01 < float(arm_diff.std()) < 0.03 and np.all(arm_diff != 0.0)
+    np.testing.assert_array_equal(targets(ExpertPolicy(noise_rad=0.02)), noisy)
 
 
 def test_bow_step_counts_are_checked_and_the_handcrafted_plays_the_experts_moves():

@@ -78,6 +78,17 @@ def test_a_bow_fails_by_its_bights_and_its_grasp_counts_as_the_left_tails():
     assert fc.wrong_strand(_record(events=PHASES)) is None  # an overhand: not counted
 
 
+def test_a_missed_grasp_counts_as_recovered_only_if_the_right_grasps_after_it():
+    miss = _grasp(20, "missed", "right")
+    assert fc.recovery(_record(events=[*PHASES, miss, _grasp(30, "made", "right")])) == "recovered"
+    assert fc.recovery(_record(events=[*PHASES, _grasp(15, "made", "right"), miss])) == "unrecovered"
+    assert fc.recovery(_record(events=[*PHASES, miss, _grasp(30, "made", "left")])) == "unrecovered"
+    # the left's miss, no miss at all, no events: nothing to count
+    assert fc.recovery(_record(events=[*PHASES, _grasp(20, "missed", "left")])) is None
+    assert fc.recovery(_record(events=[*PHASES, _grasp(30, "made", "right")])) is None
+    assert fc.recovery(_record(events=None)) is None
+
+
 def test_the_script_prints_a_row_per_file_and_refuses_a_bad_file(tmp_path):
     good = tmp_path / "cell.json"
     good.write_text(json.dumps([_record(held="unknot", events=[*PHASES, _grasp(11, "released", "right")])]))
@@ -89,7 +100,7 @@ def test_the_script_prints_a_row_per_file_and_refuses_a_bad_file(tmp_path):
         text=True,
     )
     assert out.returncode == 0, out.stderr
-    assert "| cell.json | 0/1 | 1 | 0 | 0 | 0 | 0 | 0 | 1 | - |" in out.stdout
+    assert "| cell.json | 0/1 | 1 | 0 | 0 | 0 | 0 | 0 | 1 | - | 0/0 |" in out.stdout
     out = subprocess.run(
         [sys.executable, str(REPO / "scripts" / "failure_causes.py"), str(bad)],
         capture_output=True,

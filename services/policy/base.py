@@ -7,6 +7,7 @@ State the sim publishes): ``knotlab.policy`` never imports ``knotlab.sim``.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,12 +47,32 @@ class Policy(ABC):
         return None
 
 
-def make_policy(name: str, model_dir: Path | None = None) -> Policy:
-    """Build a policy by name (see :data:`knotlab.messages.POLICIES`); ``model_dir`` selects a checkpoint."""
+@dataclass(frozen=True)
+class Perturbation:
+    """How the expert's demonstrations are disturbed on purpose (issue 12; ``ExpertPolicy``):
+    ``miss_m``, action 2's first approach aimed this far beside the strand (a missed grasp and its
+    recovery); ``noise_rad``, Gaussian noise of this std on every arm joint target."""
+
+    miss_m: float = 0.0
+    noise_rad: float = 0.0
+
+    def __bool__(self) -> bool:
+        return bool(self.miss_m or self.noise_rad)
+
+
+def make_policy(name: str, model_dir: Path | None = None, perturb: Perturbation | None = None) -> Policy:
+    """Build a policy by name (see :data:`knotlab.messages.POLICIES`); ``model_dir`` selects a
+    checkpoint; ``perturb`` (the expert only) disturbs its demonstrations."""
+    if perturb and name != "expert":
+        raise PolicyError(f"{perturb}: only the expert's demonstrations are perturbed, not {name!r}'s")
     if name == "expert":
         from .expert import ExpertPolicy
 
-        return ExpertPolicy()
+        p = perturb or Perturbation()
+        try:
+            return ExpertPolicy(miss_m=p.miss_m, noise_rad=p.noise_rad)
+        except ValueError as exc:
+            raise PolicyError(str(exc)) from None
     if name == "handcrafted":
         from .handcrafted import HandcraftedPolicy
 

@@ -64,6 +64,21 @@ def load_checkpoint(folder: Path) -> tuple[dict, CAE, StepLSTM, Scaler]:
         raise CheckpointError(
             f"cae-lstm checkpoint: {meta_path}: bad model or scaler entry ({exc!r})"
         ) from None
+    names = (meta.get("layout") or {}).get("joint_names")
+    if names != list(rb.JOINT_NAMES):
+        if not isinstance(names, list):
+            raise CheckpointError(
+                f"cae-lstm checkpoint: {meta_path} names no joint order (layout.joint_names); "
+                "retrain it with knotlab train"
+            )
+        pairs = enumerate(zip(names, rb.JOINT_NAMES, strict=False))  # a shorter list: counted below
+        diff = next(
+            (f"joint {i} is {a!r} there, {b!r} here" for i, (a, b) in pairs if a != b),
+            f"{len(names)} joints there, {len(rb.JOINT_NAMES)} here",
+        )
+        raise CheckpointError(
+            f"cae-lstm checkpoint: {meta_path}: its joint order is not the world's ({diff})"
+        )
     if scaler.low.shape != (cfg.lstm_io,) or scaler.high.shape != (cfg.lstm_io,):
         raise CheckpointError(f"cae-lstm checkpoint: {meta_path}: scaler bounds are not {cfg.lstm_io} values")
     try:

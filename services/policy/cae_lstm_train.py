@@ -30,6 +30,7 @@ import torch
 from safetensors.torch import save_file
 from torch import nn
 
+from knotlab import robot as rb
 from knotlab.messages import JOINT_DIM
 
 from .cae_lstm_model import CAE, CONFIGS, ModelConfig, Scaler, StepLSTM, images_to_tensor
@@ -53,12 +54,21 @@ class TrainSettings:
     input_noise: float = 0.02  # std of Gaussian noise on the LSTM's scaled inputs
     keep: str = "success"  # "success" (the paper) or "all"
     seed: int = 0
+    # a checkpoint folder whose trained CAE is taken as it is (only the LSTM is trained): the CAE is
+    # ~85% of a small model's training time on 2 cores, and an LSTM variant on the same scenes
+    # needs no new one; its config must be ``config``
+    cae_from: str | None = None
+    # the weight of the joints' and the proximity's squared errors beside the image features' in
+    # the LSTM's loss (the paper: 1, every value alike); the features are 30 of the 45 values
+    joint_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.config not in CONFIGS:
             raise TrainingError(f"config: expected one of {sorted(CONFIGS)}, got {self.config!r}")
         if self.keep not in ("success", "all"):
             raise TrainingError(f"keep: expected success or all, got {self.keep!r}")
+        if not self.joint_weight > 0.0:
+            raise TrainingError(f"joint_weight: must be > 0, got {self.joint_weight}")
         for name in ("cae_epochs", "lstm_epochs", "batch"):
             if getattr(self, name) < 1:
                 raise TrainingError(f"{name}: must be >= 1, got {getattr(self, name)}")
@@ -167,10 +177,15 @@ def encode(cae: CAE, images: np.ndarray, chunk: int = 64) -> np.ndarray:
 
 
 def train_lstm(
-    lstm: StepLSTM, sequences: list[np.ndarray], s: TrainSettings, progress: Callable[[int, float], None]
+    lstm: StepLSTM,
+    sequences: list[np.ndarray],
+    s: TrainSettings,
+    progress: Callable[[int, float], None],
+    features: int | None = None,
 ) -> list[float]:
     """Fit the LSTM to predict step t+1 from steps 0..t of every scaled (T, 45) sequence (all
-    sequences in one padded batch, padding masked out); returns the loss of every epoch."""
+    sequences in one padded batch, padding masked out); returns the loss of every epoch. The
+    values from column ``features`` on (joints, proximity) weigh ``s.joint_weight`` in the loss."""
     gen = torch.Generator().manual_seed(s.seed + 1)
     opt = torch.optim.Adam(lstm.parameters(), lr=s.lr, betas=(0.9, 0.999))
     longest = max(len(q) for q in sequences) - 1
@@ -181,13 +196,16 @@ def train_lstm(
     for i, q in enumerate(sequences):
         t = torch.from_numpy(q.astype(np.float32))
         x[i, : len(q) - 1], y[i, : len(q) - 1], mask[i, : len(q) - 1] = t[:-1], t[1:], 1.0
-    denom = mask.sum() * width
+    weight = torch.ones(width)
+    if features is not None:
+        weight[features:] = s.joint_weight
+    denom = mask.sum() * weight.sum()
     history = []
     lstm.train()
     for epoch in range(s.lstm_epochs):
         noisy = x + s.input_noise * torch.randn(x.shape, generator=gen)
         pred, _ = lstm(noisy)
-        loss = (((pred - y) ** 2) * mask).sum() / denom
+        loss = (((pred - y) ** 2) * weight * mask).sum() / denom
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -195,6 +213,25 @@ def train_lstm(
         progress(epoch, history[-1])
     lstm.eval()
     return history
+
+
+def _reused_cae(folder: Path, cfg: ModelConfig) -> tuple[CAE, list[float], str]:
+    """(the CAE of checkpoint ``folder``, its training losses, its model id); refused unless it was
+    built with the model config ``cfg``."""
+    from .cae_lstm import CheckpointError, load_checkpoint
+
+    try:
+        meta, cae, _, _ = load_checkpoint(folder)
+    except CheckpointError as exc:
+        raise TrainingError(f"cae_from: {exc}") from None
+    if ModelConfig.from_dict(meta["model"]) != cfg:
+        raise TrainingError(
+            f"cae_from: {folder} was trained with the {meta['model'].get('name')!r} config "
+            f"{meta['model']}, not {cfg.name!r} {cfg.as_dict()}"
+        )
+    cae.train(False)
+    losses = list(meta.get("training", {}).get("cae_loss") or [float("nan")])
+    return cae, losses, str(meta["model_id"])
 
 
 def save_checkpoint(
@@ -218,7 +255,13 @@ def save_checkpoint(
         "format": CHECKPOINT_FORMAT,
         "model_id": model_id,
         "model": cfg.as_dict(),
-        "layout": {"features": cfg.features, "joints": JOINT_DIM, "proximity": 1},
+        # the joints' order as the model learned them: a world that orders them otherwise is refused
+        "layout": {
+            "features": cfg.features,
+            "joints": JOINT_DIM,
+            "joint_names": list(rb.JOINT_NAMES),
+            "proximity": 1,
+        },
         "scaler": scaler.as_dict(),
         **extra,
     }
@@ -238,11 +281,15 @@ def train(
     cfg: ModelConfig = CONFIGS[settings.config]
     episodes = load_episodes(data, settings.keep)
     t0 = time.perf_counter()
-    cae = CAE(cfg)
-    all_images = np.concatenate(episodes.images)
-    cae_loss = train_cae(
-        cae, all_images, settings, lambda i, loss: progress("cae", i, settings.cae_epochs, loss)
-    )
+    if settings.cae_from is not None:
+        cae, cae_loss, cae_origin = _reused_cae(Path(settings.cae_from), cfg)
+        progress("cae", settings.cae_epochs - 1, settings.cae_epochs, cae_loss[-1])
+    else:
+        cae, cae_origin = CAE(cfg), None
+        all_images = np.concatenate(episodes.images)
+        cae_loss = train_cae(
+            cae, all_images, settings, lambda i, loss: progress("cae", i, settings.cae_epochs, loss)
+        )
     cae_s = time.perf_counter() - t0
     features = [encode(cae, im) for im in episodes.images]
     rows = [
@@ -256,6 +303,7 @@ def train(
         [scaler.scale(r) for r in rows],
         settings,
         lambda i, loss: progress("lstm", i, settings.lstm_epochs, loss),
+        features=cfg.features,
     )
     lstm_s = time.perf_counter() - t1
 
@@ -278,6 +326,7 @@ def train(
         training={
             **asdict(settings),
             "cae_final_loss": cae_loss[-1],
+            "cae_from_model_id": cae_origin,
             "lstm_final_loss": lstm_loss[-1],
             "cae_seconds": round(cae_s, 2),
             "lstm_seconds": round(lstm_s, 2),

@@ -42,6 +42,12 @@ from .base import Policy
 
 #: a grasp (the left's on the end, the right's in action 2, the bowknot's closes) is tried again this often
 GRASP_RETRIES = 2
+#: the farthest a recovery demonstration's first approach is aimed beside the strand (m)
+MAX_MISS_M = 0.10
+#: the largest std of a perturbed demonstration's noise on the arm joints (rad)
+MAX_NOISE_RAD = 0.1
+#: the arm joints' places among the 14 targets (the grippers are left alone)
+_ARM = np.array([i for i, name in enumerate(rb.JOINT_NAMES) if not name.endswith("_gripper")])
 
 
 class ExpertPolicy(Policy):
@@ -58,8 +64,23 @@ class ExpertPolicy(Policy):
         steps: mo.OverhandSteps | None = None,
         bow_steps: mo.BowSteps | None = None,
         bow_withdraw: tuple[bool, bool] = (True, True),
+        miss_m: float = 0.0,
+        noise_rad: float = 0.0,
     ):
+        if not 0.0 <= miss_m <= MAX_MISS_M:
+            raise ValueError(f"miss_m: expected 0 to {MAX_MISS_M} m, got {miss_m}")
+        if not 0.0 <= noise_rad <= MAX_NOISE_RAD:
+            raise ValueError(f"noise_rad: expected 0 to {MAX_NOISE_RAD} rad, got {noise_rad}")
+        # perturbed demonstrations (issue 12): Gaussian noise of this std on every arm joint target
+        # sent (not on the grippers, not on the plan): the next step's target is the plan's again,
+        # so the recording shows the arm knocked off the path and brought back to it, the states a
+        # learned policy's own small errors lead it to (seeded by the trial's seed)
+        self.noise_rad = noise_rad
         self.safety_m = safety_m
+        # recovery demonstrations (issue 12): action 2's first approach aimed this far beside the
+        # strand, away from the other hand, so that its close takes nothing and the state-checked
+        # retry, aimed true, shows the re-approach a learned policy needs after a missed grasp
+        self.miss_m = miss_m
         self.steps = steps or mo.STEPS  # the overhand's control steps per segment
         self.bow_steps = bow_steps or mo.BOW_STEPS
         # the bowknot's negative controls: a hand (left, right) that does not withdraw passes no bight
@@ -85,6 +106,7 @@ class ExpertPolicy(Policy):
         self.right_retries = 0
         self.hanging_link = -1
         self._obs: Observation | None = None
+        self._noise = np.random.default_rng([spec.seed, 0x6E6F6973])  # "nois": apart from the world's
         if spec.knot == "overhand":
             segs = mo.overhand_knot_segments(
                 self.other_side, "action1" if self.action2_grasp else "action2", self.steps
@@ -159,6 +181,17 @@ class ExpertPolicy(Policy):
 
         return check
 
+    def _missed(self, point: np.ndarray, approach: np.ndarray) -> np.ndarray:
+        """``point``, or while the first approach of a recovery demonstration is under way, the
+        point ``miss_m`` beside it: horizontal, square to the ``approach``, on the right-hand side
+        of it (the overhand's approach runs +x: away from the left hand; the bowknot's runs toward
+        the left hand: away from the body)."""
+        if self.miss_m <= 0.0 or self.right_retries > 0:
+            return point
+        aside = np.array([approach[1], -approach[0], 0.0])  # the right's side of the approach
+        norm = float(np.linalg.norm(aside))
+        return point if norm < 1e-9 else point + self.miss_m * aside / norm
+
     def _plan_hanging_approach(self) -> list[mo.Segment]:
         """Action 2: go round behind the strand hanging below the knot (read from the state: of the
         links near the end, the one nearest the grab height)."""
@@ -168,12 +201,15 @@ class ExpertPolicy(Policy):
         near = pts[first:-2]
         self.hanging_link = first + int(np.argmin(np.abs(near[:, 2] - mo.HANGING_GRAB_Z_M)))
         self.log.append(f"hanging link {self.hanging_link} at {np.round(pts[self.hanging_link], 3)}")
-        return mo.hanging_approach_segments(self.player.left, pts[self.hanging_link], self.steps)
+        return mo.hanging_approach_segments(self.player.left, self._hanging_point(pts), self.steps)
+
+    def _hanging_point(self, pts: np.ndarray) -> np.ndarray:
+        return self._missed(pts[self.hanging_link], mo.hanging_pregrasp(pts[self.hanging_link]).approach())
 
     def _hanging_aim(self) -> mo.HandPose:
         """Where the creep toward the hanging strand starts from, re-read at every step: behind the
         link where the state says it is now (it swings)."""
-        return mo.hanging_pregrasp(self._rope()[self.hanging_link])
+        return mo.hanging_pregrasp(self._hanging_point(self._rope()))
 
     def _creep(self, aim: Callable[[], mo.HandPose] | None, limit_m: float) -> Callable[[], list[mo.Segment]]:
         """A plan item, action 2's creep: one PROXIMITY_STEP_M a control step along the right's
@@ -233,11 +269,14 @@ class ExpertPolicy(Policy):
             near = list(range(lo, min(hi, len(pts))))
         self.hanging_link = min(near, key=lambda i: abs(pts[i][2] - mo.BOW_GRAB_Z_M))
         self.log.append(f"left tail's link {self.hanging_link} at {np.round(pts[self.hanging_link], 3)}")
-        return mo.bow_approach_segments(self.player.left, pts[self.hanging_link], self.bow_steps)
+        return mo.bow_approach_segments(self.player.left, self._bow_point(pts), self.bow_steps)
+
+    def _bow_point(self, pts: np.ndarray) -> np.ndarray:
+        return self._missed(pts[self.hanging_link], mo.bow_grab_pregrasp(pts[self.hanging_link]).approach())
 
     def _bow_aim(self) -> mo.HandPose:
         """Where the bowknot's creep starts from, re-read at every step: behind the left tail's link."""
-        return mo.bow_grab_pregrasp(self._rope()[self.hanging_link])
+        return mo.bow_grab_pregrasp(self._bow_point(self._rope()))
 
     def _plan_bow_close(self) -> list[mo.Segment]:
         assert self.player is not None
@@ -320,6 +359,12 @@ class ExpertPolicy(Policy):
             pl._queue.clear()
             q = previous
             clearance = rb.gripper_clearance_m(q)
+        if self.noise_rad > 0.0:
+            noisy = q.copy()
+            noisy[_ARM] += self._noise.normal(0.0, self.noise_rad, len(_ARM))
+            noisy = np.clip(noisy, rb.JOINT_LOWER, rb.JOINT_UPPER)
+            if rb.gripper_clearance_m(noisy) >= self.safety_m:  # never knocked toward the other hand
+                q, clearance = noisy, rb.gripper_clearance_m(noisy)
         self.min_clearance_m = min(self.min_clearance_m, clearance)
         seg_phase = pl.segment.phase if pl.segment else "initial"
         phase = seg_phase if seg_phase != self.phase else ""

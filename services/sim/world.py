@@ -48,6 +48,8 @@ class GraspSettings:
     release_above_m: float = 0.036  # and one commanded above this lets go
     squeeze_margin_m: float = 0.0015  # fingers closed to within this of the rope's diameter: a grasp
     check_every_steps: int = 4  # physics steps between grasp checks (60 Hz)
+    # a hand closed on nothing and opened again this far past the rope's diameter has missed
+    miss_reopen_m: float = 0.005
 
 
 @dataclass(frozen=True)
@@ -129,6 +131,10 @@ class World:
         self._palm_link = {s: self.index[f"{s}_gripper"] for s in rb.SIDES}
         self._grasp: dict[str, tuple[int, int, np.ndarray] | None] = {s: None for s in rb.SIDES}
         self._grip_floor: dict[str, float] = {}
+        # missed grasps (events): a side opened since its last close is armed; closed on nothing
+        # it is empty-handed; opened again so, its close missed (the hung start is not armed)
+        self._armed = {side: False for side in rb.SIDES}
+        self._empty_closed = {side: False for side in rb.SIDES}
         self._rope_on_fingers = {s: False for s in rb.SIDES}
         self._near = False
         self.target = q0.copy()
@@ -347,6 +353,7 @@ class World:
                     self._grip_floor.pop(side, None)
                     self._event("grasp", "lost", side=side, link=link, reason="slipped")
                 continue
+            self._track_miss(side)
             if opening_cmd >= cfg.close_below_m:
                 continue
             # take hold only once the fingers have closed onto the rope: grabbing at the first touch
@@ -377,8 +384,22 @@ class World:
             )
             p.changeConstraint(c, maxForce=cfg.force_n, physicsClientId=self.client)
             self._grasp[side] = (c, link, rel_pos)
+            self._empty_closed[side] = False
             self._grip_floor[side] = self._opening_m(side)
             self._event("grasp", "made", side=side, link=link)
+
+    def _track_miss(self, side: str) -> None:
+        """Emit ("grasp", "missed") when a hand that had opened closed on nothing and opened again:
+        the paper's missed grasp, read from the fingers (so a learned policy's misses and its
+        recoveries, a miss and then a grasp made, are counted like the expert's)."""
+        cfg, diameter = self.config.grasp, self.rope.params.diameter_m
+        opening = self._opening_m(side)
+        if opening >= diameter + cfg.miss_reopen_m:
+            if self._empty_closed[side]:
+                self._event("grasp", "missed", side=side)
+            self._armed[side], self._empty_closed[side] = True, False
+        elif self._armed[side] and opening <= diameter + cfg.squeeze_margin_m:
+            self._armed[side], self._empty_closed[side] = False, True
 
     def _update_contacts(self, emit: bool) -> None:
         for side in rb.SIDES:
