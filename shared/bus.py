@@ -11,7 +11,7 @@ import json
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import zenoh
@@ -132,18 +132,28 @@ class Bus:
             pub.undeclare()
 
     # receiving
-    def decode(self, sample: zenoh.Sample, expect: type[T] | None = None) -> T | None:
-        """Decode a sample's payload, or count and log why it was dropped and return None."""
+    def decode(
+        self,
+        sample: zenoh.Sample,
+        expect: type[T] | None = None,
+        dropped: Callable[[str], None] | None = None,
+    ) -> T | None:
+        """Decode a sample's payload, or count and log why it was dropped and return None (and
+        tell ``dropped`` why, for a caller that answers a broken message)."""
         key = str(sample.key_expr)
         payload = sample.payload.to_bytes()
         if len(payload) > self.settings.max_payload_bytes:
+            why = f"oversized: {len(payload)} bytes"
             self.drops.drop("oversized", key, f"{len(payload)} bytes")
-            return None
-        try:
-            return decode(payload, expect)
-        except DecodeError as exc:
-            self.drops.drop(exc.reason, key, str(exc))
-            return None
+        else:
+            try:
+                return decode(payload, expect)
+            except DecodeError as exc:
+                why = str(exc)
+                self.drops.drop(exc.reason, key, why)
+        if dropped is not None:
+            dropped(why)
+        return None
 
     def query_spec(self, query: zenoh.Query) -> TrialSpec | str:
         """The validated TrialSpec a query carries, or an error text for the reply (a payload that

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from knotlab.messages import Command, Event, Observation, PolicyStep, Result, TrialSpec
+from knotlab.policy.base import PolicyError
 
 
 @dataclass
@@ -89,7 +90,10 @@ def run_trial(
         if policy.privileged:
             policy.observe_state(world.privileged_state())
         t0 = time.perf_counter()
-        cmd = policy.act(obs)
+        try:
+            cmd = policy.act(obs)
+        except PolicyError as exc:  # an observation it cannot read: the trial ends with the reason
+            return Command(spec.trial_id, obs.step, obs.joints, error=f"{type(exc).__name__}: {exc}")
         latency = time.perf_counter() - t0
         hidden = policy.hidden_state()
         if writer is not None and hidden is not None:

@@ -126,7 +126,11 @@ class Observation:
 
 @dataclass
 class Command:
-    """A policy's answer to the observation of ``step``: the next 14 joint targets."""
+    """A policy's answer to the observation of ``step``: the next 14 joint targets.
+
+    ``error``: the policy could not answer (an observation it cannot read, a failed inference):
+    the trial ends there, unjudged, with this reason; such a command may carry step -1 (an
+    observation too broken to read its step)."""
 
     TYPE_ID: ClassVar[int] = 3
     trial_id: str
@@ -135,6 +139,7 @@ class Command:
     done: bool = False
     phase: str = ""
     wall_time_ns: int = 0
+    error: str = ""
 
 
 @dataclass

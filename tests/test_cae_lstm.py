@@ -272,6 +272,76 @@ def test_a_learned_replica_drives_a_sim_over_the_bus(replica_stack, model) -> No
     assert all(s.hidden.shape == (CONFIGS["small"].lstm_hidden,) for s in seen)
 
 
+def test_an_observation_the_replica_cannot_read_ends_only_its_trial_with_the_reason(
+    replica_stack, model
+) -> None:
+    # a frame whose image is the wrong shape arrives for a running trial: the replica drops it,
+    # answers the trial with an error command, the sim ends it unjudged naming why, and the same
+    # replica then serves the next trial to its end
+    import threading
+
+    bus, directory = replica_stack
+    sim, policy = directory.live("sim")[0].sid, directory.live("policy")[0].sid
+    spec = TrialSpec("learned-broken", knot="overhand", pattern=1, seed=7, max_steps=40, policy="cae-lstm")
+    seen = bus.subscribe_fifo(bus.keys.trial(spec.trial_id, "cmd"), 256)
+    out: list = []
+    runner = threading.Thread(target=lambda: out.append(run_trial_over_bus(bus, spec, sim, policy, 120)))
+    runner.start()
+
+    def running() -> bool:
+        return seen.try_recv() is not None  # the replica answers the sim's observations
+
+    assert wait_until(running, 60)
+    small = Observation(spec.trial_id, 999, 0.0, image=np.zeros((64, 64, 3), dtype=np.uint8))
+    bus.publish(bus.keys.trial(spec.trial_id, "obs"), small)
+    runner.join(120)
+    seen.undeclare()
+    assert out, "the trial did not end"
+    result = out[0]
+    assert not result.success and result.steps < 40, result
+    assert result.reason.startswith("policy_error: observation dropped: bad_shape"), result.reason
+    assert "Observation.image: shape (64, 64, 3)" in result.reason
+    after = TrialSpec("learned-after", knot="overhand", pattern=1, seed=7, max_steps=2, policy="cae-lstm")
+    assert run_trial_over_bus(bus, after, sim, policy, timeout_s=120).error == ""
+
+
+def test_an_image_of_the_wrong_shape_ends_an_in_process_trial_with_the_reason(model) -> None:
+    from knotlab.inproc import run_trial
+    from knotlab.sim.world import World
+
+    class CroppedCamera:
+        """The real world, its camera frames cut to 100 x 100 pixels."""
+
+        def __init__(self, world: World):
+            self._world = world
+
+        def __getattr__(self, name):
+            return getattr(self._world, name)
+
+        def reset(self, spec):
+            return self._crop(self._world.reset(spec))
+
+        def step(self, cmd):
+            return self._crop(self._world.step(cmd))
+
+        @staticmethod
+        def _crop(obs: Observation) -> Observation:
+            obs.image = obs.image[:100, :100].copy()
+            return obs
+
+    world = World()
+    try:
+        spec = TrialSpec("cropped", knot="overhand", pattern=1, seed=7, max_steps=3)
+        result = run_trial(CroppedCamera(world), CaeLstmPolicy(model[0]), spec)
+    finally:
+        world.close()
+    assert not result.success and result.steps == 0
+    assert result.reason == (
+        "policy_error: PolicyError: observation of step 0: image uint8 (100, 100, 3), "
+        "the CAE reads uint8 (128, 128, 3)"
+    ), result.reason
+
+
 def test_training_settings_are_the_papers_by_default() -> None:
     s = TrainSettings()
     assert (s.cae_epochs, s.lstm_epochs, s.batch, s.lr, s.keep) == (300, 20000, 24, 1e-3, "success")

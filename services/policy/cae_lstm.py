@@ -24,10 +24,12 @@ from knotlab.config import CHECKPOINT_FILES, Settings
 from knotlab.messages import JOINT_DIM, Command, Observation, TrialSpec
 
 from .base import Policy, PolicyError
-from .cae_lstm_model import CAE, ModelConfig, Scaler, StepLSTM, images_to_tensor
+from .cae_lstm_model import CAE, IMAGE_SIZE, ModelConfig, Scaler, StepLSTM, images_to_tensor
 from .cae_lstm_train import CHECKPOINT_FORMAT
 
 DEFAULT_MODEL_DIR = Settings.model_fields["model_dir"].default  # KNOTLAB_MODEL_DIR's default
+#: the camera frame the CAE reads (height, width, RGB)
+CAE_INPUT_SHAPE = (IMAGE_SIZE, IMAGE_SIZE, 3)
 #: a learned trial lasts the longest demonstration's steps times this, then the policy says done
 HORIZON_MARGIN = 1.1
 
@@ -163,6 +165,15 @@ class CaeLstmPolicy(Policy):
         if self.horizon is not None and self._t >= self.horizon:
             return Command(obs.trial_id, obs.step, obs.joints.copy(), done=True)
         self._t += 1
+        if obs.image.shape != CAE_INPUT_SHAPE or obs.image.dtype != np.uint8:
+            raise PolicyError(
+                f"observation of step {obs.step}: image {obs.image.dtype} {tuple(obs.image.shape)}, "
+                f"the CAE reads uint8 {CAE_INPUT_SHAPE}"
+            )
+        if obs.joints.shape != (JOINT_DIM,):
+            raise PolicyError(
+                f"observation of step {obs.step}: {obs.joints.shape} joints, not ({JOINT_DIM},)"
+            )
         features = self.cae.encode(images_to_tensor(obs.image[None]))[0].numpy().astype(np.float64)
         x = np.concatenate([features, obs.joints, [obs.proximity]])
         scaled = torch.from_numpy(self.scaler.scale(x))[None, None]

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from knotlab.config import settings_or_exit
-from knotlab.messages import Observation, PolicyStep, Result, State, TrialSpec
+from knotlab.messages import Command, Observation, PolicyStep, Result, State, TrialSpec
 from knotlab.runtime import ServiceRuntime
 
 from .base import Policy, PolicyError, make_policy
@@ -120,6 +120,17 @@ class PolicyReplica:
         self.rt.log.info("trial freed", trial=tid)
         return True
 
+    def _fail(self, tid: str, step: int, reason: str) -> bool:
+        """Answer trial ``tid`` with an error command (its sim ends it, unjudged, with ``reason``)
+        and let it go."""
+        binding = self.trials.get(tid)
+        joints = binding.pending[0].joints if binding is not None and binding.pending else None
+        cmd = Command(tid, step, error=reason) if joints is None else Command(tid, step, joints, error=reason)
+        self.bus.publish(self.bus.keys.trial(tid, "cmd"), cmd)
+        self.rt.log.warning("trial failed", trial=tid, step=step, reason=reason)
+        self._unbind(tid)
+        return True
+
     def _serve_queries(self) -> None:
         while (query := self._open.try_recv()) is not None:
             self._reply(query, self._bind(query))
@@ -135,10 +146,15 @@ class PolicyReplica:
     def _serve_trial(self, tid: str, b: Binding) -> bool:
         """Answer what has arrived for one trial; return whether anything was done."""
         busy = False
+        broken: list[str] = []
         while (sample := b.obs_sub.try_recv()) is not None:
-            obs = self.bus.decode(sample, Observation)
+            obs = self.bus.decode(sample, Observation, dropped=broken.append)
             if obs is not None and obs.trial_id == tid:
                 b.pending.append(obs)
+        if broken:
+            # an observation this trial's policy cannot be given ends the trial with the reason
+            # (the sim takes an error command whatever its step), never the replica
+            return self._fail(tid, -1, f"observation dropped: {broken[0]}")
         if b.state_sub is not None:
             while (sample := b.state_sub.try_recv()) is not None:
                 state = self.bus.decode(sample, State)
@@ -153,7 +169,11 @@ class PolicyReplica:
                 b.policy.observe_state(state)
             b.pending.pop(0)
             t0 = time.perf_counter()
-            cmd = b.policy.act(obs)
+            try:
+                cmd = b.policy.act(obs)
+            except Exception as exc:  # noqa: BLE001 - one trial's failure, reported to its sim
+                self.rt.log.error("policy failed", trial=tid, step=obs.step, exc_info=True)
+                return self._fail(tid, obs.step, f"{type(exc).__name__}: {exc}")
             latency = time.perf_counter() - t0
             self.bus.publish(self.bus.keys.trial(tid, "cmd"), cmd)
             hidden = b.policy.hidden_state()

@@ -56,8 +56,9 @@ def run_episode(
 
     ``command_for(obs)`` returns the Command answering ``obs`` (it may raise :class:`CommandTimeout`).
     The trial ends when a command says ``done``, at ``spec.max_steps`` control steps, or at
-    ``spec.max_duration_s`` of sim time; it is then judged as usual. A timeout or ``should_stop``
-    ends it without a judge, as an error.
+    ``spec.max_duration_s`` of sim time; it is then judged as usual. A timeout, a command
+    carrying an ``error`` (the policy could not answer) or ``should_stop`` ends it without a
+    judge, as an error.
     """
     sinks = sinks or EpisodeSinks()
     wall0 = time.perf_counter()
@@ -82,6 +83,9 @@ def run_episode(
             error = "command_timeout"
             break
         sinks.command(cmd)
+        if cmd.error:
+            error = f"policy_error: {cmd.error}"
+            break
         if cmd.done:
             break
         obs = world.step(cmd)

@@ -131,7 +131,7 @@ class SimWorker:
                 cmd = receive(deadline - time.monotonic())
                 if cmd is None:
                     break
-                if cmd.step == obs.step:
+                if cmd.step == obs.step or cmd.error:
                     return cmd
             raise CommandTimeout
 
@@ -144,7 +144,7 @@ class SimWorker:
                 if cmd is None:
                     break
                 latest["cmd"] = cmd
-                if cmd.step == obs.step:
+                if cmd.step == obs.step or cmd.error:
                     got = cmd
                     break
             if got is None:
