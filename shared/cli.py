@@ -641,6 +641,37 @@ def pca(
 
 
 @app.command()
+def report(
+    out: Annotated[
+        Path, typer.Option(help="folder for report.html, report.md (+ report_files/), report.json")
+    ],
+) -> None:
+    """The paper's tables beside its numbers (Wilson 95% intervals), the failure causes, the time per
+    phase and the hidden-state PCA, from the controller's store and recordings under KNOTLAB_DATA
+    (run it with the stack stopped)."""
+    from knotlab.api.report import ReportError, build_report
+
+    settings = _settings()
+    try:
+        summary = build_report(settings.data, out)
+    except ReportError as exc:
+        typer.echo(f"knotlab report: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(
+        json.dumps(
+            {
+                "out": str(out),
+                "html": str(out / "report.html"),
+                "markdown": str(out / "report.md"),
+                "runs": summary["runs"],
+                "trials_ended": summary["trials_ended"],
+                "pca_episodes": (summary["pca"] or {}).get("episodes", 0),
+            }
+        )
+    )
+
+
+@app.command()
 def inspect(file: Annotated[Path, typer.Argument(help="an episode .mcap file")]) -> None:
     """Print an episode's channels, message counts, duration, spec and result."""
     from knotlab.recorder.episode import inspect_episode

@@ -319,6 +319,16 @@ class ResultsStore:
             ).fetchall()
         return [_trial(r) for r in rows]
 
+    def results(self, run_id: str) -> dict[str, dict[str, Any]]:
+        """The stored Result (without its centreline) of each judged trial of a run, by trial id:
+        the judge's readings and tug, for reports."""
+        self.run(run_id)
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT trial_id, result FROM trials WHERE run_id = ? AND result IS NOT NULL", (run_id,)
+            ).fetchall()
+        return {r["trial_id"]: json.loads(r["result"]) for r in rows}
+
     def trial(self, trial_id: str) -> TrialRow:
         with self._lock:
             row = self._db.execute(
