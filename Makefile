@@ -51,13 +51,23 @@ lint: setup
 bench: setup
 	$(BIN)/python bench/run_all.py
 
-# The shipped default CAE-LSTM (docs/learning.md): the paper's experiment 1 data, 15 successful
-# overhand (pattern 1) and 15 successful bowknot demonstrations by the expert, the small config.
-# collect keeps successful runs only and stops with an error when too few succeed.
+# The shipped default CAE-LSTM (docs/learning.md, "The shipped default"): the small config trained
+# on every condition, red-blue rope only. First the paper's experiment 1 (15 successful overhand
+# pattern-1 and 15 bowknot demonstrations) trains models/exp1, whose CAE the default takes as it is
+# (--cae-from: the CAE is most of the training time); then 15 demonstrations each of overhand
+# patterns 2 and 3 and 15 bowknot recovery demonstrations (the first grasp missed on purpose,
+# --miss-m) join experiment 1's, and the default's LSTM learns them all. collect keeps successful
+# runs only and stops with an error when too few succeed; an existing folder is appended to.
+DEMOS := data/demos
 model: setup
-	$(BIN)/knotlab collect --policy expert --knot overhand --pattern 1 --trials 15 --workers 2 --out data/demos/exp1
-	$(BIN)/knotlab collect --policy expert --knot bowknot --trials 15 --seed 21000 --workers 2 --out data/demos/exp1
-	$(BIN)/knotlab train --data data/demos/exp1 --config small --out models/default
+	$(BIN)/knotlab collect --policy expert --knot overhand --pattern 1 --trials 15 --seed 20000 --workers 2 --out $(DEMOS)/exp1
+	$(BIN)/knotlab collect --policy expert --knot bowknot --trials 15 --seed 21000 --workers 2 --out $(DEMOS)/exp1
+	$(BIN)/knotlab train --data $(DEMOS)/exp1 --config small --out models/exp1
+	$(BIN)/knotlab collect --policy expert --knot overhand --pattern 2 --trials 15 --seed 22000 --workers 2 --out $(DEMOS)/all
+	$(BIN)/knotlab collect --policy expert --knot overhand --pattern 3 --trials 15 --seed 23000 --workers 2 --out $(DEMOS)/all
+	$(BIN)/knotlab collect --policy expert --knot bowknot --miss-m 0.05 --trials 15 --seed 21100 --workers 2 --out $(DEMOS)/all
+	cp -n $(DEMOS)/exp1/*.mcap $(DEMOS)/all/
+	$(BIN)/knotlab train --data $(DEMOS)/all --config small --cae-from models/exp1 --out models/default
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -11,7 +11,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 # in the order they are worth reading; each is also runnable on its own
-BENCHES = ["bus.py", "recorder.py", "sim.py", "trial.py", "kinematics.py", "policy.py"]
+BENCHES = ["bus.py", "recorder.py", "sim.py", "trial.py", "kinematics.py", "policy.py", "replica.py"]
 
 
 def main() -> int:
