@@ -55,8 +55,9 @@ bench: setup
 # on every condition, red-blue rope only. First the paper's experiment 1 (15 successful overhand
 # pattern-1 and 15 bowknot demonstrations) trains models/exp1, whose CAE the default takes as it is
 # (--cae-from: the CAE is most of the training time); then 15 demonstrations each of overhand
-# patterns 2 and 3 and 15 bowknot recovery demonstrations (the first grasp missed on purpose,
-# --miss-m) join experiment 1's, and the default's LSTM learns them all. collect keeps successful
+# patterns 2 and 3, 30 more bowknot demonstrations (the learned bowknot's grasp needs the tail's
+# spread: docs/results.md, session 16) and 15 bowknot recovery demonstrations (the first grasp
+# missed on purpose, --miss-m) join experiment 1's, and the default's LSTM learns them all. collect keeps successful
 # runs only and stops with an error when too few succeed; an existing folder is appended to.
 DEMOS := data/demos
 model: setup
@@ -65,6 +66,7 @@ model: setup
 	$(BIN)/knotlab train --data $(DEMOS)/exp1 --config small --out models/exp1
 	$(BIN)/knotlab collect --policy expert --knot overhand --pattern 2 --trials 15 --seed 22000 --workers 2 --out $(DEMOS)/all
 	$(BIN)/knotlab collect --policy expert --knot overhand --pattern 3 --trials 15 --seed 23000 --workers 2 --out $(DEMOS)/all
+	$(BIN)/knotlab collect --policy expert --knot bowknot --trials 30 --seed 21200 --workers 2 --out $(DEMOS)/all
 	$(BIN)/knotlab collect --policy expert --knot bowknot --miss-m 0.05 --trials 15 --seed 21100 --workers 2 --out $(DEMOS)/all
 	cp -n $(DEMOS)/exp1/*.mcap $(DEMOS)/all/
 	$(BIN)/knotlab train --data $(DEMOS)/all --config small --cae-from models/exp1 --out models/default

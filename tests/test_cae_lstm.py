@@ -156,6 +156,31 @@ def test_the_policy_acts_from_camera_joints_and_proximity_alone(demos, model) ->
     assert done == [False] * policy.horizon + [True]
 
 
+def test_no_input_tells_the_model_the_knot_the_pattern_or_the_rope(demos, model) -> None:
+    # the spec's names differ, the observations do not: the commands are the same to the last bit
+    # (the model must tell the knot, the pattern and the rope from the image, as in the paper)
+    steps = list(EpisodeReader(next(demos.glob("*.mcap"))).steps())[:5]
+    runs = []
+    for spec in (
+        TrialSpec("a", knot="overhand", pattern=1, rope="red-blue", seed=1000),
+        TrialSpec("b", knot="bowknot", rope="white", seed=1000),
+        TrialSpec("c", knot="overhand", pattern=3, rope="white", rope_rgb=[0.2, 0.8, 0.2], seed=1000),
+    ):
+        policy = CaeLstmPolicy(model[0])
+        policy.reset(spec)
+        runs.append(
+            [
+                policy.act(
+                    Observation(spec.trial_id, s.step, s.sim_time_s, s.joints, s.proximity, s.image)
+                ).targets
+                for s in steps
+            ]
+        )
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_bad_checkpoints_and_data_are_refused_by_name(demos, model, tmp_path) -> None:
     out, _ = model
     with pytest.raises(CheckpointError, match="config.json is missing"):
