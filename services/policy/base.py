@@ -64,7 +64,10 @@ def make_policy(name: str, model_dir: Path | None = None, perturb: Perturbation 
     """Build a policy by name (see :data:`knotlab.messages.POLICIES`); ``model_dir`` selects a
     checkpoint; ``perturb`` (the expert only) disturbs its demonstrations."""
     if perturb and name != "expert":
-        raise PolicyError(f"{perturb}: only the expert's demonstrations are perturbed, not {name!r}'s")
+        raise PolicyError(
+            f"perturbed demonstrations (miss_m {perturb.miss_m}, noise_rad {perturb.noise_rad}): "
+            f"only the expert's can be, not those of {name!r}"
+        )
     if name == "expert":
         from .expert import ExpertPolicy
 
