@@ -78,8 +78,11 @@ def test_open_and_close_refuse_bad_requests(stack) -> None:
     assert list(bus.query_json(close, payload=json.dumps({"trial_id": "c"}).encode()))[0] == {"closed": True}
     assert list(bus.query_json(close, payload=json.dumps({"trial_id": "c"}).encode()))[0] == {"closed": False}
     assert "error" in list(bus.query_json(close, payload=b"{}"))[0]
-    with pytest.raises(TrialError, match="policy"):
-        run_trial_over_bus(bus, TrialSpec("d", policy="cae-lstm"), sim, policy, timeout_s=10)
+    # a learned trial whose checkpoint folder is not there is refused at bind, naming it
+    with pytest.raises(TrialError, match="policy cae-lstm, model 'no-such-model': .*config.json is missing"):
+        run_trial_over_bus(
+            bus, TrialSpec("d", policy="cae-lstm", model="no-such-model"), sim, policy, timeout_s=10
+        )
 
 
 def test_a_trial_over_the_bus_is_the_same_trajectory_as_in_process(stack, tmp_path) -> None:
