@@ -78,7 +78,7 @@ class ExpertPolicy(Policy):
         self.noise_rad = noise_rad
         self.safety_m = safety_m
         # recovery demonstrations (issue 12): action 2's first approach aimed this far beside the
-        # strand, away from the other hand, so that its close takes nothing and the state-checked
+        # strand (``_missed``), so that its close takes nothing and the state-checked
         # retry, aimed true, shows the re-approach a learned policy needs after a missed grasp
         self.miss_m = miss_m
         self.steps = steps or mo.STEPS  # the overhand's control steps per segment
@@ -363,8 +363,9 @@ class ExpertPolicy(Policy):
             noisy = q.copy()
             noisy[_ARM] += self._noise.normal(0.0, self.noise_rad, len(_ARM))
             noisy = np.clip(noisy, rb.JOINT_LOWER, rb.JOINT_UPPER)
-            if rb.gripper_clearance_m(noisy) >= self.safety_m:  # never knocked toward the other hand
-                q, clearance = noisy, rb.gripper_clearance_m(noisy)
+            noisy_clearance = rb.gripper_clearance_m(noisy)
+            if noisy_clearance >= self.safety_m:  # never knocked toward the other hand
+                q, clearance = noisy, noisy_clearance
         self.min_clearance_m = min(self.min_clearance_m, clearance)
         seg_phase = pl.segment.phase if pl.segment else "initial"
         phase = seg_phase if seg_phase != self.phase else ""

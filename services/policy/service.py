@@ -123,10 +123,8 @@ class PolicyReplica:
     def _fail(self, tid: str, step: int, reason: str) -> bool:
         """Answer trial ``tid`` with an error command (its sim ends it, unjudged, with ``reason``)
         and let it go."""
-        binding = self.trials.get(tid)
-        joints = binding.pending[0].joints if binding is not None and binding.pending else None
-        cmd = Command(tid, step, error=reason) if joints is None else Command(tid, step, joints, error=reason)
-        self.bus.publish(self.bus.keys.trial(tid, "cmd"), cmd)
+        # no targets: the sim ends the trial on the error without stepping it
+        self.bus.publish(self.bus.keys.trial(tid, "cmd"), Command(tid, step, error=reason))
         self.rt.log.warning("trial failed", trial=tid, step=step, reason=reason)
         self._unbind(tid)
         return True

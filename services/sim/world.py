@@ -353,12 +353,12 @@ class World:
                     self._grip_floor.pop(side, None)
                     self._event("grasp", "lost", side=side, link=link, reason="slipped")
                 continue
-            self._track_miss(side)
+            opening = self._track_miss(side)
             if opening_cmd >= cfg.close_below_m:
                 continue
             # take hold only once the fingers have closed onto the rope: grabbing at the first touch
             # would fix the link where the still-closing pads then push it away (a false slip)
-            if self._opening_m(side) > self.rope.params.diameter_m + cfg.squeeze_margin_m:
+            if opening > self.rope.params.diameter_m + cfg.squeeze_margin_m:
                 continue
             touch_a, touch_b = self._rope_contacts(side)
             both = touch_a & touch_b
@@ -388,10 +388,11 @@ class World:
             self._grip_floor[side] = self._opening_m(side)
             self._event("grasp", "made", side=side, link=link)
 
-    def _track_miss(self, side: str) -> None:
+    def _track_miss(self, side: str) -> float:
         """Emit ("grasp", "missed") when a hand that had opened closed on nothing and opened again:
         the paper's missed grasp, read from the fingers (so a learned policy's misses and its
-        recoveries, a miss and then a grasp made, are counted like the expert's)."""
+        recoveries, a miss and then a grasp made, are counted like the expert's). Returns the
+        hand's opening now (m), which the grasp check goes on with."""
         cfg, diameter = self.config.grasp, self.rope.params.diameter_m
         opening = self._opening_m(side)
         if opening >= diameter + cfg.miss_reopen_m:
@@ -400,6 +401,7 @@ class World:
             self._armed[side], self._empty_closed[side] = True, False
         elif self._armed[side] and opening <= diameter + cfg.squeeze_margin_m:
             self._armed[side], self._empty_closed[side] = False, True
+        return opening
 
     def _update_contacts(self, emit: bool) -> None:
         for side in rb.SIDES:
